@@ -1,0 +1,32 @@
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test bench lint format clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python -m czo.demo --out demo_out
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python -m czo.bench_suite --out bench_out
+
+lint: $(STAMP)
+	$(BIN)/ruff check czo tests
+	$(BIN)/ruff format --check czo tests
+
+format: $(STAMP)
+	$(BIN)/ruff format czo tests
+	$(BIN)/ruff check --fix czo tests
+
+clean:
+	rm -rf $(VENV) demo_out bench_out .pytest_cache

@@ -1,0 +1,128 @@
+"""Consistent latent bases and the canonical consistent latent basis (CCLB).
+
+Eq. (6) of the paper: ``min_Y sum_(i,j) omega_ij ||C_ij Y_i - Y_j||_F^2`` subject to
+``Y^T Y = n I`` with ``Y = [Y_1; ...; Y_n]`` (``Y_i`` of shape ``(k, m)``).  Expanding the
+objective gives ``tr(Y^T W Y)`` with the block matrix ``W`` (``nk x nk``)::
+
+    W_ii = sum_{(i,j) in E} omega_ij C_ij^T C_ij  +  sum_{(j,i) in E} omega_ji I
+    W_ij = -(omega_ij C_ij^T + omega_ji C_ji)          (i != j)
+
+which is Eq. (12) when the edge set and weights are symmetric.  ``Y`` is ``sqrt(n)`` times
+the eigenvectors of the ``m`` smallest eigenvalues: dense ``eigh`` up to ``nk <= dense_max``,
+sparse shift-invert ``eigsh`` beyond.  The canonicalisation of [HAGO19] diagonalises
+``E = sum_i Y_i^T Lambda_i Y_i`` (``E U = U Lambda``) and returns ``Y_i U``, columns
+ordered by ascending ``Lambda``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+__all__ = ["latent_block_matrix", "latent_bases", "canonicalize", "cclb"]
+
+
+def latent_block_matrix(
+    fmaps: Mapping[tuple[int, int], np.ndarray],
+    weights: Mapping[tuple[int, int], float],
+    n_shapes: int,
+    k: int,
+    *,
+    sparse: bool = False,
+) -> np.ndarray | sp.csr_matrix:
+    """The ``(n k, n k)`` matrix ``W`` of the module docstring (symmetric PSD)."""
+    diag = np.zeros((n_shapes, k, k))
+    off: dict[tuple[int, int], np.ndarray] = {}
+    eye = np.eye(k)
+    for (i, j), C in fmaps.items():
+        w = float(weights[(i, j)])
+        diag[i] += w * (C.T @ C)
+        diag[j] += w * eye
+        # Block (i, j) gets -w C_ij^T; its transpose (j, i) gets -w C_ij.
+        off[(i, j)] = off.get((i, j), 0) - w * C.T
+        off[(j, i)] = off.get((j, i), 0) - w * C
+    if not sparse:
+        W = np.zeros((n_shapes * k, n_shapes * k))
+        for i in range(n_shapes):
+            W[i * k : (i + 1) * k, i * k : (i + 1) * k] = diag[i]
+        for (i, j), B in off.items():
+            W[i * k : (i + 1) * k, j * k : (j + 1) * k] += B
+        return W
+    blocks = [[None] * n_shapes for _ in range(n_shapes)]
+    for i in range(n_shapes):
+        blocks[i][i] = sp.csr_matrix(diag[i])
+    for (i, j), B in off.items():
+        blocks[i][j] = sp.csr_matrix(B)
+    return sp.bmat(blocks, format="csr")
+
+
+def latent_bases(
+    fmaps: Mapping[tuple[int, int], np.ndarray],
+    weights: Mapping[tuple[int, int], float],
+    n_shapes: int,
+    k: int,
+    m: int | None = None,
+    *,
+    dense_max: int = 2000,
+) -> list[np.ndarray]:
+    """Solve Eq. (6): latent bases ``Y_i`` of shape ``(k, m)`` with ``sum_i Y_i^T Y_i = n I``.
+
+    Parameters
+    ----------
+    fmaps : ``{(i, j): C_ij}``, each ``(k, k)``, carrying functions of ``S_i`` to ``S_j``.
+    weights : ``{(i, j): omega_ij}``.
+    m : number of latent functions (default ``k``).
+    dense_max : largest ``n k`` solved with dense ``eigh``.
+    """
+    m = k if m is None else m
+    N = n_shapes * k
+    if N <= dense_max:
+        W = latent_block_matrix(fmaps, weights, n_shapes, k)
+        _, vecs = sla.eigh(W, subset_by_index=[0, m - 1], driver="evr")
+    else:
+        W = latent_block_matrix(fmaps, weights, n_shapes, k, sparse=True)
+        # W is PSD with eigenvalues near 0 for a consistent network: shift just below 0.
+        scale = float(abs(W.diagonal()).mean()) or 1.0
+        v0 = np.random.default_rng(0).standard_normal(N)
+        vals, vecs = spla.eigsh(W.tocsc(), k=m, sigma=-1e-3 * scale, which="LM", v0=v0)
+        vecs = vecs[:, np.argsort(vals)]
+    Y = np.sqrt(n_shapes) * vecs
+    return [Y[i * k : (i + 1) * k] for i in range(n_shapes)]
+
+
+def canonicalize(Ys: Sequence[np.ndarray], evals: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """[HAGO19] canonicalisation: ``Y_i U`` with ``E = sum_i Y_i^T Lambda_i Y_i = U Lambda U^T``.
+
+    Parameters
+    ----------
+    Ys : per shape ``(k, m)``
+    evals : per shape ``(k,)`` Laplacian eigenvalues (the diagonal of ``Lambda_i``)
+    """
+    E = sum(Y.T @ (lam[:, None] * Y) for Y, lam in zip(Ys, evals, strict=True))
+    E = 0.5 * (E + E.T)
+    _, U = np.linalg.eigh(E)
+    # Fix the sign of each canonical direction so results are deterministic.
+    stacked = np.vstack(Ys) @ U
+    U = U * np.sign(stacked[np.argmax(np.abs(stacked), axis=0), np.arange(U.shape[1])])
+    return [Y @ U for Y in Ys]
+
+
+def cclb(
+    fmaps: Mapping[tuple[int, int], np.ndarray],
+    weights: Mapping[tuple[int, int], float],
+    evals: Sequence[np.ndarray],
+    k: int,
+    *,
+    fraction: float = 0.9,
+    dense_max: int = 2000,
+) -> list[np.ndarray]:
+    """CCLB truncated to its first ``floor(fraction * k)`` columns: per shape ``(k, m)``."""
+    n = len(evals)
+    Ys = latent_bases(fmaps, weights, n, k, dense_max=dense_max)
+    Ys = canonicalize(Ys, [lam[:k] for lam in evals])
+    m = max(1, int(np.floor(fraction * k)))
+    return [Y[:, :m] for Y in Ys]

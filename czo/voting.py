@@ -1,0 +1,126 @@
+"""Consistency voting weights for a functional map network (paper Sec. 5.3, after [NBCW11]).
+
+For every directed 3-cycle ``a -> b -> c -> a`` whose three functional maps exist, the cost is
+``||C_ca C_bc C_ab - I||_F``.  A linear program assigns each edge a distance-like value
+``x_e >= 0`` explaining the cycle costs with as little total inconsistency as possible::
+
+    min  sum_e x_e    s.t.  x_ab + x_bc + x_ca >= cost(abc)  for every cycle,  x >= 0
+
+(solved with HiGHS).  Then ``d = x / median(x)`` and ``omega = exp(-d^2 / (2 sigma^2))``
+with ``sigma`` the median of ``d^2`` (as written in the paper).
+
+Cost bound: a complete network of ``n`` shapes has ``O(n^3)`` cycles.  With
+``max_cycles_per_edge`` set, each edge keeps at most that many cycles (a seeded sample),
+so the work is ``O(|E| * max_cycles_per_edge)`` products of ``k x k`` matrices.
+
+Edges in no cycle get ``d = 1`` (the median edge), i.e. ``omega = exp(-1 / (2 sigma^2))``;
+when the network has no cycle at all, every weight is 1.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+__all__ = ["three_cycles", "cycle_costs", "voting_weights"]
+
+
+def three_cycles(
+    edges: list[tuple[int, int]], *, max_cycles_per_edge: int | None = None, seed: int = 0
+) -> np.ndarray:
+    """Directed 3-cycles ``(a, b, c)`` meaning ``a -> b -> c -> a``, each listed once.
+
+    Returns
+    -------
+    (n_cycles, 3) int64, rotated so that ``a`` is the smallest index.
+    """
+    out_nb: dict[int, set[int]] = {}
+    for a, b in edges:
+        out_nb.setdefault(a, set()).add(b)
+    edge_set = set(edges)
+    cycles = []
+    for a, b in edges:
+        if b < a:
+            continue
+        for c in out_nb.get(b, ()):
+            if c > a and (c, a) in edge_set:
+                cycles.append((a, b, c))
+    cyc = np.array(sorted(cycles), dtype=np.int64).reshape(-1, 3)
+    if max_cycles_per_edge is None or len(cyc) == 0:
+        return cyc
+    # Keep a cycle if it is among the first `max_cycles_per_edge` (in a seeded random order)
+    # of any of its edges, so every edge in a cycle keeps at least one.
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(cyc))
+    used: dict[tuple[int, int], int] = {}
+    keep = []
+    for t in order:
+        a, b, c = cyc[t]
+        es = ((a, b), (b, c), (c, a))
+        if any(used.get(e, 0) < max_cycles_per_edge for e in es):
+            keep.append(t)
+            for e in es:
+                used[e] = used.get(e, 0) + 1
+    return cyc[np.sort(keep)]
+
+
+def cycle_costs(
+    fmaps: Mapping[tuple[int, int], np.ndarray], cycles: np.ndarray, *, batch: int = 512
+) -> np.ndarray:
+    """``||C_ca C_bc C_ab - I||_F`` for every cycle ``(a, b, c)``, shape ``(n_cycles,)``.
+
+    ``fmaps[(i, j)]`` is ``C_ij`` (functions of ``S_i`` to ``S_j``), all ``(k, k)``.
+    """
+    if len(cycles) == 0:
+        return np.zeros(0)
+    k = next(iter(fmaps.values())).shape[0]
+    eye = np.eye(k)
+    out = np.empty(len(cycles))
+    for s in range(0, len(cycles), batch):
+        cyc = cycles[s : s + batch]
+        ab = np.stack([fmaps[(a, b)] for a, b, _ in cyc])
+        bc = np.stack([fmaps[(b, c)] for _, b, c in cyc])
+        ca = np.stack([fmaps[(c, a)] for a, _, c in cyc])
+        prod = ca @ (bc @ ab) - eye
+        out[s : s + batch] = np.sqrt(np.einsum("tij,tij->t", prod, prod))
+    return out
+
+
+def voting_weights(
+    fmaps: Mapping[tuple[int, int], np.ndarray],
+    *,
+    max_cycles_per_edge: int | None = 50,
+    seed: int = 0,
+) -> dict[tuple[int, int], float]:
+    """Weight ``omega_ij`` in ``(0, 1]`` for every functional map ``C_ij`` of the network."""
+    edges = sorted(fmaps)
+    cycles = three_cycles(edges, max_cycles_per_edge=max_cycles_per_edge, seed=seed)
+    if len(cycles) == 0:
+        return dict.fromkeys(edges, 1.0)
+    costs = cycle_costs(fmaps, cycles)
+    col = {e: t for t, e in enumerate(edges)}
+    rows = np.repeat(np.arange(len(cycles)), 3)
+    cols = np.array(
+        [col[e] for a, b, c in cycles for e in ((a, b), (b, c), (c, a))], dtype=np.int64
+    )
+    # linprog wants A_ub x <= b_ub, so the cycle constraints are negated.
+    A = sp.csr_matrix((-np.ones(len(cols)), (rows, cols)), shape=(len(cycles), len(edges)))
+    res = linprog(
+        np.ones(len(edges)), A_ub=A, b_ub=-costs, bounds=(0, None), method="highs"
+    )
+    if res.status != 0:
+        raise RuntimeError(f"consistency voting LP failed: {res.message}")
+    x = res.x
+    in_cycle = np.zeros(len(edges), dtype=bool)
+    in_cycle[cols] = True
+    med = float(np.median(x[in_cycle]))
+    if med <= 0:
+        # More than half the edges explain no inconsistency: scale by the typical cost.
+        med = float(np.median(costs)) / 3 or 1.0
+    d = np.where(in_cycle, x / med, 1.0)
+    sigma = float(np.median(d**2)) or 1.0
+    w = np.exp(-(d**2) / (2 * sigma**2))
+    return {e: float(w[t]) for t, e in enumerate(edges)}

@@ -1,0 +1,55 @@
+"""Shared fixtures: small generated meshes, and the real-data folder when present."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial import ConvexHull
+
+from czo.mesh import Mesh, normalize_area
+
+
+def sphere_mesh(n: int = 5000, seed: int | None = None) -> Mesh:
+    """Unit-area sphere from a Fibonacci point set (optionally jittered), convex hull faces."""
+    t = np.arange(n) + 0.5
+    z = 1 - 2 * t / n
+    phi = np.pi * (1 + 5**0.5) * t
+    r = np.sqrt(1 - z**2)
+    pts = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+    if seed is not None:
+        pts += 0.2 / np.sqrt(n) * np.random.default_rng(seed).standard_normal(pts.shape)
+        pts /= np.linalg.norm(pts, axis=1, keepdims=True)
+    faces = ConvexHull(pts).simplices
+    # Orient outward: the normal must point away from the origin.
+    v0, v1, v2 = (pts[faces[:, c]] for c in range(3))
+    flip = np.einsum("ij,ij->i", np.cross(v1 - v0, v2 - v0), v0) < 0
+    faces[flip] = faces[flip][:, ::-1]
+    return normalize_area(Mesh(pts, faces.astype(np.int64), name=f"sphere{n}"))
+
+
+@pytest.fixture(scope="session")
+def sphere() -> Mesh:
+    return sphere_mesh(5000)
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    """The real benchmark data (``$CZO_DATA``); tests using it skip when it is absent."""
+    root = os.environ.get("CZO_DATA")
+    if not root:
+        pytest.skip("CZO_DATA is not set: real-data tests skipped")
+    path = Path(root)
+    if not path.is_dir():
+        pytest.skip(f"CZO_DATA={root} is not a folder: real-data tests skipped")
+    return path
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _isolated_cache(tmp_path_factory):
+    """Eigenbasis cache in a temporary folder unless the caller chose one."""
+    if "CZO_CACHE" not in os.environ:
+        os.environ["CZO_CACHE"] = str(tmp_path_factory.mktemp("czo_cache"))
+    yield

@@ -1,0 +1,151 @@
+import numpy as np
+import pytest
+
+from czo.consistent import ConsistentZoomOut, pairwise_czo, symmetrize
+from czo.datasets.synthetic import make_collection
+from czo.metrics import bijectivity_error, cycle_error
+from czo.network import MapNetwork, prepare_shapes
+from czo.zoomout import zoomout
+
+N_SHAPES = 7
+SCHEDULE = dict(k_init=10, k_final=50, step=5)
+
+
+@pytest.fixture(scope="module")
+def collection():
+    coll = make_collection(N_SHAPES, 2000, seed=1)
+    shapes = prepare_shapes(coll.meshes, 50, n_samples=600, cache=False)
+    return coll, shapes
+
+
+def sparse_noisy_network(coll, bad_fraction=0.25, seed=0):
+    """Each shape linked to its 3 ring neighbours both ways; some edges badly wrong."""
+    n = len(coll.meshes)
+    pairs = sorted({tuple(sorted((i, (i + d) % n))) for i in range(n) for d in (1, 2, 3)})
+    edges = [(i, j) for a, b in pairs for i, j in ((a, b), (b, a))]
+    rng = np.random.default_rng(seed)
+    bad = set(rng.permutation(len(edges))[: int(np.ceil(bad_fraction * len(edges)))].tolist())
+    maps = {
+        e: coll.rotated_map(*e, 1.2) if t in bad else coll.noisy_map(*e, 0.05, rng)
+        for t, e in enumerate(edges)
+    }
+    return maps, {edges[t] for t in bad}
+
+
+def mean_error(coll, i, j, p2p_ij):
+    v = coll.meshes[j].vertices
+    return np.linalg.norm(v[p2p_ij] - v[coll.ground_truth(i, j)], axis=1).mean()
+
+
+@pytest.fixture(scope="module")
+def refined(collection):
+    coll, shapes = collection
+    maps, bad = sparse_noisy_network(coll)
+    net = MapNetwork.from_shapes(shapes, maps)
+    out = {iso: ConsistentZoomOut(iso=iso, **SCHEDULE).fit(shapes, net) for iso in (False, True)}
+    return maps, bad, out
+
+
+@pytest.mark.parametrize("iso", [False, True])
+def test_recovers_ground_truth_from_a_corrupted_network(collection, refined, iso):
+    coll, _ = collection
+    maps, bad, results = refined
+    assert len(bad) >= 0.2 * len(maps)
+    init = np.mean([mean_error(coll, *e, m) for e, m in maps.items()])
+    res = results[iso]
+    out = np.mean([mean_error(coll, *e, res.p2p(*e)) for e in maps])
+    assert out < init / 3
+    # Pairs that were never edges come out just as well.
+    far = mean_error(coll, 0, N_SHAPES // 2 + 1, res.p2p(0, N_SHAPES // 2 + 1))
+    assert far < init / 3
+
+
+def test_beats_pairwise_zoomout_on_the_wrong_edges(collection, refined):
+    coll, shapes = collection
+    maps, bad, results = refined
+    zo = [
+        mean_error(coll, i, j, zoomout(maps[(i, j)], shapes[i].basis, shapes[j].basis,
+                                       samples_i=shapes[i].samples, samples_j=shapes[j].samples,
+                                       **SCHEDULE).p2p_ij)
+        for i, j in bad
+    ]
+    czo = [mean_error(coll, *e, results[True].p2p(*e)) for e in bad]
+    assert np.mean(czo) < 0.5 * np.mean(zo)
+
+
+def test_output_maps_are_cycle_consistent(collection, refined):
+    coll, _ = collection
+    maps, _, results = refined
+    res = results[True]
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        a, b, c = rng.choice(N_SHAPES, 3, replace=False)
+        cyc = [res.p2p(a, b), res.p2p(b, c), res.p2p(c, a)]
+        err = cycle_error(coll.meshes[a], cyc).mean()
+        init_cyc = [coll.noisy_map(a, b, 0.05, rng), coll.noisy_map(b, c, 0.05, rng),
+                    coll.noisy_map(c, a, 0.05, rng)]
+        # Consistent maps compose to (nearly) the identity: far below composed noisy maps.
+        assert err < 0.3 * cycle_error(coll.meshes[a], init_cyc).mean()
+        assert err < 0.03
+
+
+def test_cclb_constraints_and_history(refined):
+    _, _, results = refined
+    res = results[True]
+    k = SCHEDULE["k_final"]
+    m = int(0.9 * k)
+    assert all(Y.shape == (k, m) for Y in res.cclb)
+    stacked = np.vstack(res.cclb)
+    # Y^T Y = n I holds for the full latent basis; the CCLB keeps orthogonal columns of it.
+    np.testing.assert_allclose(stacked.T @ stacked, N_SHAPES * np.eye(m), atol=1e-8)
+    assert [r.k for r in res.history] == list(range(10, 51, 5))
+    assert set(res.history[-1].seconds) >= {"encode", "voting", "cclb"}
+    assert all(0 < w <= 1 for w in res.history[-1].weights.values())
+    fm = res.fmap(0, 1)
+    assert fm.shape == (k, k)
+
+
+def test_same_seed_same_result(collection, refined):
+    _, shapes = collection
+    maps, _, results = refined
+    net = MapNetwork.from_shapes(shapes, maps)
+    again = ConsistentZoomOut(iso=True, **SCHEDULE).fit(shapes, net)
+    for a, b in zip(again.embeddings, results[True].embeddings, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_symmetrize_keeps_the_map_closer_to_identity():
+    near = np.eye(3) + 0.01
+    far = np.eye(3) * -1.0
+    out = symmetrize({(0, 1): far, (1, 0): near, (1, 2): near})
+    np.testing.assert_array_equal(out[(0, 1)], near.T)
+    np.testing.assert_array_equal(out[(1, 0)], near)
+    np.testing.assert_array_equal(out[(2, 1)], near.T)  # one-way edge gets its reverse
+
+
+def test_pairwise_czo_beats_zoomout_both_ways(collection):
+    coll, shapes = collection
+    rng = np.random.default_rng(3)
+    p01, p10 = coll.noisy_map(0, 1, 0.06, rng), coll.noisy_map(1, 0, 0.06, rng)
+    r01, r10, _ = pairwise_czo(shapes[0], shapes[1], p01, p10, **SCHEDULE)
+    s0, s1 = shapes[:2]
+    z01 = zoomout(p01, s0.basis, s1.basis, samples_i=s0.samples, samples_j=s1.samples,
+                  **SCHEDULE).p2p_ij
+    z10 = zoomout(p10, s1.basis, s0.basis, samples_i=s1.samples, samples_j=s0.samples,
+                  **SCHEDULE).p2p_ij
+    # Measured: init 0.040, ZoomOut 0.026, pairwise CZO 0.017 (both directions alike).
+    assert mean_error(coll, 0, 1, r01) < 0.8 * mean_error(coll, 0, 1, z01)
+    assert mean_error(coll, 1, 0, r10) < 0.8 * mean_error(coll, 1, 0, z10)
+    bij_czo = bijectivity_error(coll.meshes[0], r01, r10).mean()
+    assert bij_czo < 0.8 * bijectivity_error(coll.meshes[0], z01, z10).mean()
+
+
+def test_schedule_and_size_validation(collection):
+    _, shapes = collection
+    net = MapNetwork.from_shapes(shapes[:2], {(0, 1): np.zeros(shapes[0].n_vertices, int)})
+    with pytest.raises(ValueError, match="k_final"):
+        ConsistentZoomOut(k_final=80).fit(shapes[:2], net)
+    with pytest.raises(ValueError, match="latent_fraction"):
+        ConsistentZoomOut(latent_fraction=0)
+    with pytest.raises(ValueError):
+        ConsistentZoomOut(k_init=30, k_final=20)

@@ -1,0 +1,209 @@
+"""Initial maps: the functional map solver, the initialisers and the network runner."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from czo.datasets.synthetic import make_collection
+from czo.descriptors import orientation_operators, wks
+from czo.initialization import (
+    ShapeFeatures,
+    fmap_from_descriptors,
+    fmap_from_features,
+    init_automatic,
+    init_from_landmarks,
+    init_network,
+    init_rigid,
+    shape_features,
+)
+from czo.maps import p2p_from_fmap
+from czo.mesh import Mesh
+from czo.spectral import Basis, compute_basis
+from czo.topology import complete_graph
+from czo.zoomout import zoomout
+
+K_BASIS = 80
+
+
+@pytest.fixture(scope="module")
+def coll():
+    return make_collection(3, 1000, seed=1)
+
+
+@pytest.fixture(scope="module")
+def bases(coll) -> list[Basis]:
+    return [compute_basis(m, K_BASIS, cache=False) for m in coll.meshes]
+
+
+def mean_error(coll, i: int, j: int, p2p_ij: np.ndarray) -> float:
+    """Mean Euclidean distance on ``S_j`` between the images and the true images."""
+    v = coll.meshes[j].vertices
+    return float(np.linalg.norm(v[p2p_ij] - v[coll.ground_truth(i, j)], axis=1).mean())
+
+
+# ---- the functional map problem -------------------------------------------------------------
+
+
+def _random_features(rng, k: int, d: int, d_o: int) -> ShapeFeatures:
+    evals = np.sort(rng.uniform(0, 50, k))
+    fake = Basis(evals, np.zeros((3, k)), np.ones(3))
+    ops = rng.standard_normal((d_o, k, k))
+    return ShapeFeatures(fake, rng.standard_normal((k, d)), ops - ops.transpose(0, 2, 1))
+
+
+def _least_squares_fmap(fi, fj, w_lap, w_orient):
+    """Stacked least-squares system of the objective, written with explicit Kronecker products."""
+    k = fi.k
+    d, d_o = fi.coefs.shape[1], fi.orient_ops.shape[0]
+    eye = np.eye(k)
+    scale = max(fi.basis.evals[-1], fj.basis.evals[-1])
+    rows = [np.sqrt(1 / d) * np.kron(eye, fi.coefs.T)]  # vec(C A_i), row-major vec
+    rhs = [np.sqrt(1 / d) * fj.coefs.ravel()]
+    lap = (fi.basis.evals[None, :] - fj.basis.evals[:, None]) / scale
+    rows.append(np.sqrt(w_lap) * np.diag(lap.ravel()))
+    rhs.append(np.zeros(k * k))
+    for oi, oj in zip(fi.orient_ops, fj.orient_ops, strict=True):
+        rows.append(np.sqrt(w_orient / d_o) * (np.kron(eye, oi.T) - np.kron(oj, eye)))
+        rhs.append(np.zeros(k * k))
+    sol = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
+    return sol.reshape(k, k)
+
+
+@pytest.mark.parametrize("solver", ["cg", "cholesky"])
+def test_fmap_solvers_match_explicit_least_squares(solver):
+    rng = np.random.default_rng(0)
+    fi, fj = _random_features(rng, 7, 9, 3), _random_features(rng, 7, 9, 3)
+    expected = _least_squares_fmap(fi, fj, 0.05, 0.2)
+    got = fmap_from_features(fi, fj, w_lap=0.05, w_orient=0.2, solver=solver)
+    np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-9)
+    # Without orientation the rows decouple; the dense path with zero weight agrees.
+    no_orient = _least_squares_fmap(fi, fj, 0.05, 0.0)
+    np.testing.assert_allclose(
+        fmap_from_features(fi, fj, w_lap=0.05, w_orient=0.0), no_orient, rtol=1e-8, atol=1e-10
+    )
+
+
+def test_fmap_from_descriptors_checks_inputs(coll, bases):
+    desc = wks(bases[0], 10)
+    with pytest.raises(ValueError, match="desc_j"):
+        fmap_from_descriptors(bases[0], bases[1], desc, desc)
+    with pytest.raises(ValueError, match="eigenpairs"):
+        fmap_from_descriptors(bases[0], bases[0], desc, desc, k=K_BASIS + 1)
+    with pytest.raises(ValueError, match="orientation"):
+        fmap_from_descriptors(bases[0], bases[0], desc, desc, orientation="mirror")
+
+
+def test_fmap_from_descriptors_on_permuted_copy_is_a_permutation(coll, bases):
+    mesh, basis = coll.meshes[0], bases[0]
+    perm = np.random.default_rng(2).permutation(mesh.n_vertices)
+    inv = np.argsort(perm)  # vertex p of the original is vertex inv[p] of the copy
+    copy = Mesh(mesh.vertices[perm], inv[mesh.faces])
+    basis_c = compute_basis(copy, K_BASIS, cache=False)
+    desc, desc_c = wks(basis, 100), wks(basis_c, 100)
+    ops = orientation_operators(mesh, basis, desc[:, ::4], k=50)
+    ops_c = orientation_operators(copy, basis_c, desc_c[:, ::4], k=50)
+    # C_ij carries functions original -> copy, so it gives T_ji : copy -> original.
+    fmap_ij = fmap_from_descriptors(basis, basis_c, desc, desc_c, orient_ops=(ops, ops_c))
+    assert fmap_ij.shape == (50, 50)
+    # Eigenvectors agree up to sign: C is (nearly) the diagonal sign matrix.
+    signs = np.sign(np.sum(basis_c.evecs[:, :50] * basis.evecs[perm, :50] * basis.mass[perm, None], 0))
+    np.testing.assert_allclose(np.diag(fmap_ij)[:20], signs[:20], atol=0.05)
+    p2p_ji = p2p_from_fmap(fmap_ij, basis.evecs[:, :50], basis_c.evecs[:, :50])
+    np.testing.assert_array_equal(p2p_ji, perm)
+    np.testing.assert_array_equal(init_automatic(mesh, copy, basis, basis_c), inv)
+
+
+def test_orientation_term_tells_mirror_images_apart(coll, bases):
+    # The mirror image (faces reversed, normals outward) is reached only by an
+    # orientation-reversing map; the shape has no intrinsic symmetry.
+    mesh, basis = coll.meshes[0], bases[0]
+    mirror = Mesh(mesh.vertices * np.array([1.0, -1.0, 1.0]), mesh.faces[:, ::-1].copy())
+    basis_m = compute_basis(mirror, K_BASIS, cache=False)
+    feat, feat_m = shape_features(mesh, basis), shape_features(mirror, basis_m)
+    identity = np.arange(mesh.n_vertices)
+    for orientation, expect_exact in (("reversing", True), ("direct", False)):
+        fmap_mi = fmap_from_features(feat_m, feat, orientation=orientation)
+        p2p_im = p2p_from_fmap(fmap_mi, feat_m.basis.evecs, feat.basis.evecs)
+        assert (np.mean(p2p_im == identity) > 0.99) == expect_exact
+
+
+# ---- initialisers on the generated collection -------------------------------------------------
+
+
+def test_init_automatic_is_accurate(coll, bases):
+    for i, j in [(0, 1), (2, 0)]:
+        p2p = init_automatic(coll.meshes[i], coll.meshes[j], bases[i], bases[j])
+        assert p2p.shape == (coll.meshes[i].n_vertices,) and p2p.dtype == np.int64
+        # Total area 1: the shapes are about 1.5 long; an edge is about 0.035.
+        assert mean_error(coll, i, j, p2p) < 0.04
+
+
+def test_init_from_five_landmarks_close_to_zoomout_from_truth(coll, bases):
+    landmarks = coll.template_correspondence(5)
+    for i, j in [(0, 1), (1, 2)]:
+        mi, mj = coll.meshes[i], coll.meshes[j]
+        p2p = init_from_landmarks(mi, mj, bases[i], bases[j], landmarks[i], landmarks[j])
+        best = zoomout(
+            coll.ground_truth(i, j),
+            bases[i],
+            bases[j],
+            k_final=K_BASIS,
+            vertices_i=mi.vertices,
+            vertices_j=mj.vertices,
+        ).p2p_ij
+        assert mean_error(coll, i, j, p2p) <= 2.0 * mean_error(coll, i, j, best)
+
+
+def test_init_from_landmarks_checks_lengths(coll, bases):
+    with pytest.raises(ValueError, match="length"):
+        init_from_landmarks(
+            coll.meshes[0], coll.meshes[1], bases[0], bases[1], np.arange(5), np.arange(4)
+        )
+
+
+def _moved_copy(mesh: Mesh, degrees: float, scale: float = 1.0):
+    perm = np.random.default_rng(4).permutation(mesh.n_vertices)
+    inv = np.argsort(perm)
+    rot = Rotation.from_euler("xyz", [degrees, -0.6 * degrees, 0.4 * degrees], degrees=True)
+    moved = scale * rot.apply(mesh.vertices[perm]) + np.array([0.3, -0.2, 0.5])
+    return Mesh(moved, inv[mesh.faces]), inv
+
+
+def test_init_rigid_recovers_rotated_permuted_copy(coll):
+    mesh = coll.meshes[1]
+    copy, inv = _moved_copy(mesh, 25.0)
+    np.testing.assert_array_equal(init_rigid(mesh, copy), inv)
+    scaled, inv = _moved_copy(mesh, 15.0, scale=1.3)
+    np.testing.assert_array_equal(init_rigid(mesh, scaled, scale=True), inv)
+
+
+# ---- networks -------------------------------------------------------------------------------
+
+
+def test_init_network_matches_pairwise(coll, bases):
+    edges = complete_graph(3)
+    maps = init_network(coll.meshes, bases, edges, n_jobs=2)
+    assert sorted(maps) == edges
+    for i, j in [(0, 1), (2, 1)]:
+        expected = init_automatic(coll.meshes[i], coll.meshes[j], bases[i], bases[j])
+        np.testing.assert_array_equal(maps[(i, j)], expected)
+    landmarks = coll.template_correspondence(5)
+    by_landmarks = init_network(coll.meshes, bases, [(1, 2)], "landmarks", landmarks)
+    expected = init_from_landmarks(
+        coll.meshes[1], coll.meshes[2], bases[1], bases[2], landmarks[1], landmarks[2]
+    )
+    np.testing.assert_array_equal(by_landmarks[(1, 2)], expected)
+    copy, inv = _moved_copy(coll.meshes[0], 20.0)
+    rigid = init_network([coll.meshes[0], copy], [], [(0, 1)], "rigid")
+    np.testing.assert_array_equal(rigid[(0, 1)], inv)
+
+
+def test_init_network_checks_inputs(coll, bases):
+    with pytest.raises(ValueError, match="method"):
+        init_network(coll.meshes, bases, [(0, 1)], method="bim")
+    with pytest.raises(ValueError, match="landmark"):
+        init_network(coll.meshes, bases, [(0, 1)], method="landmarks")
+    with pytest.raises(ValueError, match=r"\(0, 3\)"):
+        init_network(coll.meshes, bases, [(0, 3)])

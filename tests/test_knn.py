@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+from scipy.spatial.distance import cdist
+
+from czo.knn import nearest_neighbors
+from czo.spectral import compute_basis
+from tests.conftest import sphere_mesh
+
+
+def brute(X, Y):
+    return cdist(X, Y).argmin(axis=1)
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_matches_brute_force_across_tiles(n_jobs):
+    rng = np.random.default_rng(0)
+    # Sizes straddle the row and column tile sizes.
+    X = rng.standard_normal((2500, 40))
+    Y = rng.standard_normal((4200, 40))
+    np.testing.assert_array_equal(nearest_neighbors(X, Y, n_jobs=n_jobs), brute(X, Y))
+
+
+def test_distances_and_float32():
+    rng = np.random.default_rng(1)
+    X, Y = rng.standard_normal((300, 64)), rng.standard_normal((500, 64))
+    idx, dist = nearest_neighbors(X, Y, return_distances=True)
+    np.testing.assert_allclose(dist, cdist(X, Y).min(axis=1), rtol=1e-10)
+    assert (nearest_neighbors(X, Y, dtype=np.float32) == idx).mean() > 0.99
+
+
+def test_spectral_embeddings_of_two_meshes():
+    # Cross-shape spectral embeddings: the setting the refinement uses.
+    a = compute_basis(sphere_mesh(3000, seed=2), 60, cache=False)
+    b = compute_basis(sphere_mesh(3300, seed=3), 60, cache=False)
+    X, Y = a.evecs[:, :60], b.evecs[:, :60]
+    np.testing.assert_array_equal(nearest_neighbors(X, Y), brute(X, Y))
+
+
+def test_real_meshes_against_brute_force(data_dir):
+    from czo.mesh import load_mesh
+
+    m1 = load_mesh(data_dir / "faust_r" / "meshes" / "tr_reg_000.off", normalize=True)
+    m2 = load_mesh(data_dir / "faust_r" / "meshes" / "tr_reg_001.off", normalize=True)
+    X = compute_basis(m1, 50, cache=False).evecs
+    Y = compute_basis(m2, 50, cache=False).evecs
+    got = nearest_neighbors(X, Y)
+    ref = brute(X, Y)
+    # Exact up to float64 rounding: any disagreement must be a tie at 1e-9 relative.
+    d = cdist(X, Y)
+    diff = got != ref
+    rows = np.flatnonzero(diff)
+    np.testing.assert_allclose(d[rows, got[rows]], d[rows, ref[rows]], rtol=1e-9)
+    assert diff.mean() < 1e-3
+
+
+def test_bad_shapes():
+    with pytest.raises(ValueError, match="do not match"):
+        nearest_neighbors(np.zeros((3, 2)), np.zeros((3, 4)))
+    with pytest.raises(ValueError, match="no points"):
+        nearest_neighbors(np.zeros((3, 2)), np.zeros((0, 2)))

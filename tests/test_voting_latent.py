@@ -1,0 +1,93 @@
+import numpy as np
+import pytest
+from scipy.stats import ortho_group
+
+from czo.latent import canonicalize, cclb, latent_bases, latent_block_matrix
+from czo.voting import three_cycles, voting_weights
+
+
+def consistent_network(n=6, k=8, seed=0, extra=()):
+    """Functional maps C_ij = Y_j Y_i^-1 from random orthogonal Y_i: perfectly consistent."""
+    rng = np.random.default_rng(seed)
+    Y = [ortho_group.rvs(k, random_state=rng) for _ in range(n)]
+    edges = [(i, j) for i in range(n) for j in range(n) if i != j]
+    return Y, {(i, j): Y[j] @ Y[i].T for i, j in edges}
+
+
+def test_three_cycles_enumeration_and_bound():
+    edges = [(0, 1), (1, 2), (2, 0), (0, 2), (2, 1), (1, 0), (2, 3)]
+    cyc = three_cycles(edges)
+    assert sorted(map(tuple, cyc)) == [(0, 1, 2), (0, 2, 1)]
+    full = [(i, j) for i in range(8) for j in range(8) if i != j]
+    all_c = three_cycles(full)
+    assert len(all_c) == 2 * 56  # 8 choose 3 triangles, two orientations
+    few = three_cycles(full, max_cycles_per_edge=2, seed=0)
+    assert len(few) < len(all_c)
+    counts = {}
+    for a, b, c in few:
+        for e in ((a, b), (b, c), (c, a)):
+            counts[e] = counts.get(e, 0) + 1
+    assert set(counts) == set(full)  # every edge still voted on
+
+
+def test_voting_downweights_the_corrupted_edge():
+    _, fmaps = consistent_network()
+    k = 8
+    bad = (1, 4)
+    fmaps[bad] = ortho_group.rvs(k, random_state=5)
+    w = voting_weights(fmaps, max_cycles_per_edge=None)
+    assert w[bad] < 0.05
+    good = [v for e, v in w.items() if e != bad]
+    assert min(good) > 0.5
+
+
+def test_no_cycles_gives_uniform_weights():
+    fm = {(0, 1): np.eye(3), (1, 0): np.eye(3)}
+    assert voting_weights(fm) == {(0, 1): 1.0, (1, 0): 1.0}
+
+
+def test_latent_bases_of_a_consistent_network():
+    Y, fmaps = consistent_network()
+    n, k = len(Y), 8
+    w = dict.fromkeys(fmaps, 1.0)
+    W = latent_block_matrix(fmaps, w, n, k)
+    np.testing.assert_allclose(W, W.T, atol=1e-12)
+    # The true latent bases are in the null space of W (zero objective).
+    np.testing.assert_allclose(W @ np.vstack(Y), 0, atol=1e-9)
+    Ys = latent_bases(fmaps, w, n, k)
+    stacked = np.vstack(Ys)
+    np.testing.assert_allclose(stacked.T @ stacked, n * np.eye(k), atol=1e-9)
+    for (i, j), C in fmaps.items():
+        np.testing.assert_allclose(C @ Ys[i], Ys[j], atol=1e-8)
+    sparse = latent_bases(fmaps, w, n, k, dense_max=0)
+    s = np.vstack(sparse)
+    np.testing.assert_allclose(s.T @ s, n * np.eye(k), atol=1e-8)
+    for (i, j), C in fmaps.items():
+        np.testing.assert_allclose(C @ sparse[i], sparse[j], atol=1e-6)
+
+
+def test_canonicalisation_diagonalises_E_and_cclb_truncates():
+    Y, fmaps = consistent_network(k=10)
+    n, k = len(Y), 10
+    rng = np.random.default_rng(0)
+    evals = [np.sort(rng.random(k)) * 50 for _ in range(n)]
+    Ys = canonicalize(latent_bases(fmaps, dict.fromkeys(fmaps, 1.0), n, k), evals)
+    E = sum(Yi.T @ (lam[:, None] * Yi) for Yi, lam in zip(Ys, evals, strict=True))
+    off = E - np.diag(np.diag(E))
+    assert np.abs(off).max() < 1e-8 * np.abs(E).max()
+    assert np.all(np.diff(np.diag(E)) >= -1e-9)
+    out = cclb(fmaps, dict.fromkeys(fmaps, 1.0), evals, k, fraction=0.9)
+    assert out[0].shape == (10, 9)
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_block_matrix_matches_objective(sparse):
+    _, fmaps = consistent_network(n=4, k=5, seed=1)
+    fmaps[(0, 1)] = fmaps[(0, 1)] + 0.1
+    rng = np.random.default_rng(2)
+    w = {e: float(rng.random()) for e in fmaps}
+    W = latent_block_matrix(fmaps, w, 4, 5, sparse=sparse)
+    Yr = rng.standard_normal((20, 3))
+    parts = [Yr[i * 5 : (i + 1) * 5] for i in range(4)]
+    obj = sum(w[e] * np.linalg.norm(C @ parts[e[0]] - parts[e[1]]) ** 2 for e, C in fmaps.items())
+    assert np.trace(Yr.T @ (W @ Yr)) == pytest.approx(obj, rel=1e-10)

@@ -1,0 +1,53 @@
+import numpy as np
+import pytest
+
+from czo.datasets.synthetic import make_pair
+from czo.spectral import compute_basis
+from czo.zoomout import dimension_schedule, zoomout
+
+
+def mean_error(coll, i, j, p2p_ij):
+    """Mean Euclidean distance on S_j between the mapped and the true image (area 1)."""
+    v = coll.meshes[j].vertices
+    return np.linalg.norm(v[p2p_ij] - v[coll.ground_truth(i, j)], axis=1).mean()
+
+
+@pytest.fixture(scope="module")
+def pair():
+    coll = make_pair(3000, seed=3)
+    bases = [compute_basis(m, 60, cache=False) for m in coll.meshes]
+    return coll, bases
+
+
+def test_recovers_the_map_between_two_triangulations_of_one_surface(pair):
+    coll, (b0, b1) = pair
+    edge = np.sqrt(2.0 / coll.meshes[1].n_vertices)  # typical edge length at unit area
+    init = coll.noisy_map(0, 1, 0.08, np.random.default_rng(0))
+    res = zoomout(
+        init, b0, b1, k_init=10, k_final=60, step=5, n_samples=800,
+        vertices_i=coll.meshes[0].vertices, vertices_j=coll.meshes[1].vertices,
+    )
+    e0, e1 = mean_error(coll, 0, 1, init), mean_error(coll, 0, 1, res.p2p_ij)
+    assert e1 < 0.25 * e0
+    # Exact recovery up to the triangulations: within about one edge length.
+    assert e1 < 1.0 * edge
+    assert res.fmap_ji.shape == (60, 60)
+
+
+def test_full_mesh_mode_and_validation(pair):
+    coll, (b0, b1) = pair
+    init = coll.noisy_map(0, 1, 0.05, np.random.default_rng(1))
+    res = zoomout(init, b0, b1, k_init=10, k_final=40, step=10, n_samples=None)
+    assert mean_error(coll, 0, 1, res.p2p_ij) < 0.5 * mean_error(coll, 0, 1, init)
+    with pytest.raises(ValueError, match="exceeds the bases"):
+        zoomout(init, b0, b1, k_final=80)
+    with pytest.raises(ValueError, match="zoomout initial map"):
+        zoomout(init[:-1], b0, b1, k_final=40)
+
+
+def test_schedule():
+    assert dimension_schedule(20, 100, 5)[:3] == [20, 25, 30]
+    assert dimension_schedule(30, 80, 2)[-1] == 80
+    assert dimension_schedule(20, 33, 5) == [20, 25, 30, 33]
+    with pytest.raises(ValueError):
+        dimension_schedule(50, 20, 5)
