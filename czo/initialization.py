@@ -40,18 +40,26 @@ Without the orientation term the problem separates by rows of ``C`` (``k`` syste
     ``H = w_desc/d (I (x) A_i A_i^T) + w_lap diag((l_i,c - l_j,r)^2)
     + w_orient/d_o sum_f [I (x) O_i O_i^T + O_j^T O_j (x) I - O_j (x) O_i - O_j^T (x) O_i^T]``
 
-(``k^2 x k^2``); the Kronecker sums are formed with one GEMM over the stacked operators and
-``H`` is factorised by dense Cholesky.  At ``k = 50`` that measured 0.6 s here against
-several seconds for conjugate gradients on the Kronecker-structured operator (which needs
-hundreds of iterations, as ``H`` is badly conditioned at small weights), so Cholesky is the
-only solver.
+(``k^2 x k^2``, 2500 unknowns at ``k = 50``).  Two exact solvers:
+
+* ``"cg"`` (default): conjugate gradients on the matrix form of ``H`` (``O(d_o k^3)`` per
+  product), preconditioned by the exact block diagonal of ``H`` (one ``(k, k)`` block per
+  row of ``C``), to a relative residual of ``1e-10`` (within ``1e-8`` of the direct solve);
+* ``"cholesky"``: ``H`` formed densely (the Kronecker sums by one GEMM over the stacked
+  operators) and factorised, ``O(k^6 / 3)``.
+
+Measured on FAUST_r at ``k = 50`` (2 shared cores): about 80 iterations and 0.06-0.09 s for
+CG against 5-6 s for Cholesky (unpreconditioned CG needs about 1400 iterations), so CG is
+the default; CG falls back to Cholesky if it has not converged after 1000 iterations.
 
 Directions
 ----------
 ``C_ij`` gives ``T_ji : S_j -> S_i`` by Eq. (2) (:func:`czo.maps.p2p_from_fmap`).  The map
 ``T_ij`` that the initialisers return comes from solving the reverse problem for ``C_ji``
-(functions ``S_j -> S_i``); using ``C_ij^T`` instead (``C_ji ~ C_ij^T`` for near-isometries)
-costs one solve less but measured worse maps (see ``bench/bench_init.py``).
+(functions ``S_j -> S_i``).  Using ``C_ij^T`` instead (``C_ji ~ C_ij^T`` for
+near-isometries) saves a solve of well under a second but gave worse maps: on the first 30
+FAUST_r test pairs the mean Euclidean error of ``T_ij`` was 0.042 with ``C_ij^T`` against
+0.034 with the reverse solve.
 """
 
 from __future__ import annotations
@@ -85,10 +93,10 @@ __all__ = [
 
 # Defaults tuned on FAUST_r and the generated collection (bench/bench_init.py).
 DEFAULT_K = 50
-DEFAULT_W_LAP = 1e-2
+DEFAULT_W_LAP = 1e-1
 DEFAULT_W_ORIENT = 1e-1
 DEFAULT_N_DESCRIPTORS = 100
-DEFAULT_ORIENT_STEP = 4  # one orientation operator per this many WKS bands
+DEFAULT_ORIENT_STEP = 10  # one orientation operator per this many WKS bands
 # PCG stops at this relative residual (solution within ~1e-8 of the direct solve).
 _CG_RTOL = 1e-10
 _CG_MAX_ITER = 1000

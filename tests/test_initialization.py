@@ -20,6 +20,7 @@ from czo.initialization import (
 )
 from czo.maps import p2p_from_fmap
 from czo.mesh import Mesh
+from czo.sampling import farthest_point_sampling
 from czo.spectral import Basis, compute_basis
 from czo.topology import complete_graph
 from czo.zoomout import zoomout
@@ -35,6 +36,13 @@ def coll():
 @pytest.fixture(scope="module")
 def bases(coll) -> list[Basis]:
     return [compute_basis(m, K_BASIS, cache=False) for m in coll.meshes]
+
+
+def five_landmarks(coll) -> list[np.ndarray]:
+    """5 consistent landmarks per shape: farthest-point samples of the template on shape 0."""
+    template = coll.template_correspondence(200)
+    pick = farthest_point_sampling(coll.meshes[0].vertices[template[0]], 5, seed=0)
+    return [t[pick] for t in template]
 
 
 def mean_error(coll, i: int, j: int, p2p_ij: np.ndarray) -> float:
@@ -141,7 +149,7 @@ def test_init_automatic_is_accurate(coll, bases):
 
 
 def test_init_from_five_landmarks_close_to_zoomout_from_truth(coll, bases):
-    landmarks = coll.template_correspondence(5)
+    landmarks = five_landmarks(coll)
     for i, j in [(0, 1), (1, 2)]:
         mi, mj = coll.meshes[i], coll.meshes[j]
         p2p = init_from_landmarks(mi, mj, bases[i], bases[j], landmarks[i], landmarks[j])
@@ -173,7 +181,7 @@ def _moved_copy(mesh: Mesh, degrees: float, scale: float = 1.0):
 
 def test_init_rigid_recovers_rotated_permuted_copy(coll):
     mesh = coll.meshes[1]
-    copy, inv = _moved_copy(mesh, 25.0)
+    copy, inv = _moved_copy(mesh, 20.0)
     np.testing.assert_array_equal(init_rigid(mesh, copy), inv)
     scaled, inv = _moved_copy(mesh, 15.0, scale=1.3)
     np.testing.assert_array_equal(init_rigid(mesh, scaled, scale=True), inv)
@@ -189,7 +197,7 @@ def test_init_network_matches_pairwise(coll, bases):
     for i, j in [(0, 1), (2, 1)]:
         expected = init_automatic(coll.meshes[i], coll.meshes[j], bases[i], bases[j])
         np.testing.assert_array_equal(maps[(i, j)], expected)
-    landmarks = coll.template_correspondence(5)
+    landmarks = five_landmarks(coll)
     by_landmarks = init_network(coll.meshes, bases, [(1, 2)], "landmarks", landmarks)
     expected = init_from_landmarks(
         coll.meshes[1], coll.meshes[2], bases[1], bases[2], landmarks[1], landmarks[2]

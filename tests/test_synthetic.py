@@ -61,9 +61,7 @@ def test_deterministic_by_seed():
         np.testing.assert_array_equal(ma.vertices, mb.vertices)
         np.testing.assert_array_equal(ma.faces, mb.faces)
         np.testing.assert_array_equal(ua, ub)
-    assert a.meshes[0].n_vertices != c.meshes[0].n_vertices or not np.array_equal(
-        a.meshes[0].vertices, c.meshes[0].vertices
-    )
+    assert not np.array_equal(a.meshes[0].vertices, c.meshes[0].vertices)
     # Shape i depends only on (seed, i), not on the collection size.
     first = make_collection(1, 500, seed=3)
     np.testing.assert_array_equal(first.meshes[0].vertices, a.meshes[0].vertices)
@@ -180,7 +178,7 @@ def _mirrored_map(coll, i, j, diag) -> np.ndarray:
     return cKDTree(coll.meshes[j].vertices).query(points)[1]
 
 
-def _hks_mismatch(coll, basis_0, basis_1, p2p_01) -> float:
+def _hks_mismatch(basis_0, basis_1, p2p_01: np.ndarray) -> float:
     times = np.array([0.1, 0.2, 0.5, 1.0]) / basis_0.evals[1]
     h0, h1 = _hks(basis_0, times), _hks(basis_1, times)
     return float(np.mean(np.abs(h1[p2p_01] - h0) / h0))
@@ -204,15 +202,15 @@ def test_no_symmetry_of_the_capsule_survives(coll, bases):
     # kernel signature) matches well under the ground truth and badly under each of them.
     rest = make_collection(2, 2000, seed=0, bend=0.0)
     rest_bases = [compute_basis(m, 30, cache=False) for m in rest.meshes]
-    truth = _hks_mismatch(rest, *rest_bases, rest.ground_truth(0, 1))
+    truth = _hks_mismatch(*rest_bases, rest.ground_truth(0, 1))
     assert truth < 0.01
     for p2p in _capsule_symmetries(rest):
-        assert _hks_mismatch(rest, *rest_bases, p2p) > 5.0 * truth
+        assert _hks_mismatch(*rest_bases, p2p) > 5.0 * truth
     # Across two different poses the ground truth still beats every symmetric candidate.
-    truth = _hks_mismatch(coll, *bases, coll.ground_truth(0, 1))
+    truth = _hks_mismatch(*bases, coll.ground_truth(0, 1))
     assert truth < 0.03
     for p2p in _capsule_symmetries(coll):
-        assert _hks_mismatch(coll, *bases, p2p) > 1.5 * truth
+        assert _hks_mismatch(*bases, p2p) > 1.5 * truth
 
 
 def test_spectrum_is_simple_and_pose_invariant(coll, bases):

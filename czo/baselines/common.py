@@ -32,7 +32,7 @@ class EdgeMapsResult:
     maps : ``{(i, j): p2p_ij}``, each int64 ``(n_i,)`` mapping ``S_i -> S_j`` (dense).
     seconds : wall time per stage, ``{stage: seconds}``; the stages of a hybrid add up.
     params : the parameters used.
-    n_vertices : ``(n,)`` vertex counts of the shapes.
+    n_vertices : ``(n,)`` vertex counts of the shapes (used for ``p2p(i, i)``).
     """
 
     names: list[str]

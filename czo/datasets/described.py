@@ -259,6 +259,12 @@ class Dataset:
             f"{self.name}: no symmetric ground truth (give symmetric_files or symmetry)"
         )
 
+    @property
+    def has_symmetric_gt(self) -> bool:
+        """Whether mirrored ground truth exists (``symmetric_files`` or ``symmetry``)."""
+        gt = self._gt
+        return gt is not None and (gt.symmetric_files is not None or gt.mirror_pairs is not None)
+
     def gt_correspondence(
         self, a: str, b: str, symmetric: bool = False
     ) -> tuple[np.ndarray, np.ndarray]:

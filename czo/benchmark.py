@@ -1,0 +1,447 @@
+"""Side-by-side benchmark of refinement methods on a dataset described by ``dataset.toml``.
+
+:func:`run_benchmark` runs every method on the same initial maps, collection by
+collection, and evaluates on the dataset's test pairs (or on every input edge when the
+dataset names none):
+
+* ``error``: mean normalised geodesic error to the ground truth (Sec. 6), on a seeded
+  subset of at most ``max_gt_points`` ground-truth points per pair (the same points for
+  every method; all points when ``None``);
+* ``symmetric_error``: the same, forgiving a whole-map left/right flip (when the dataset
+  gives mirrored ground truth);
+* ``bijectivity``: mean of ``||x_p - x_{T_ji(T_ij(p))}|| / sqrt(area)`` over the pairs;
+* ``cycle``: the same for compound maps around seeded random 3-cycles of shapes;
+* per-stage runtimes of the refinement (bases and initial maps timed separately).
+
+:func:`write_report` writes ``results.json``, ``results.md`` (a table like the paper's
+Table 1) and cumulative error curves (``curves_<collection>.png``, ``curves_all.png``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .datasets.described import Dataset, load_dataset
+from .geodesic import GeodesicSolver
+from .metrics import bijectivity_error, cumulative_curve, cycle_error, geodesic_error
+from .network import MapNetwork, n_cores, prepare_shapes
+
+__all__ = ["BenchmarkConfig", "run_benchmark", "write_report", "format_table"]
+
+
+@dataclass
+class BenchmarkConfig:
+    """What to run.
+
+    Attributes
+    ----------
+    init : a ``[init_maps.NAME]`` set of the dataset, ``"auto"`` (WKS functional maps) or
+        ``"landmarks:L"`` (from ``L`` ground-truth landmarks, evaluated on the others).
+    methods : names known to :func:`czo.methods.make_method`.
+    collections : restrict to these collections (``None``: all).
+    k_init, k_final, step, n_samples : refinement schedule (paper defaults).
+    max_gt_points : ground-truth points evaluated per pair (``None``: all).
+    n_cycles : 3-cycles sampled per collection for the cycle-consistency metric.
+    """
+
+    init: str
+    methods: list[str]
+    collections: list[str] | None = None
+    k_init: int = 20
+    k_final: int = 100
+    step: int = 5
+    n_samples: int = 1000
+    max_gt_points: int | None = 1000
+    n_cycles: int = 30
+    seed: int = 0
+    params: dict = field(default_factory=dict)
+
+
+def _edges_for_init(ds: Dataset, config: BenchmarkConfig, names: list[str]):
+    """Directed input edges (by name) of one collection."""
+    if config.init in ds.init_map_sets:
+        inside = set(names)
+        return [(a, b) for a, b in ds.init_edges(config.init) if a in inside and b in inside]
+    pairs = _eval_pairs(ds, names, None)
+    if pairs is None:
+        return [(a, b) for a in names for b in names if a != b]
+    return sorted({e for a, b in pairs for e in ((a, b), (b, a))})
+
+
+def _eval_pairs(ds: Dataset, names: list[str], edges):
+    if ds.pairs is not None:
+        inside = set(names)
+        return [(a, b) for a, b in ds.pairs if a in inside and b in inside]
+    return edges
+
+
+def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | None]:
+    """Initial maps keyed by index pairs, and the landmark lines used (if any)."""
+    idx = {n: t for t, n in enumerate(names)}
+    if config.init in ds.init_map_sets:
+        return {(idx[a], idx[b]): ds.init_map(config.init, a, b) for a, b in edges}, None
+    from .initialization import init_network
+
+    meshes = [s.mesh for s in shapes]
+    bases = [s.basis for s in shapes]
+    ie = [(idx[a], idx[b]) for a, b in edges]
+    if config.init == "auto":
+        return init_network(meshes, bases, ie, method="auto"), None
+    if config.init.startswith("landmarks:"):
+        n_lm = int(config.init.split(":", 1)[1])
+        ids = [ds.gt_ids(n) for n in names]
+        n_points = min(len(x) for x in ids)
+        # Landmark lines spread over the set: farthest-point order on the first shape.
+        from .sampling import farthest_point_sampling
+
+        lines = farthest_point_sampling(
+            shapes[0].mesh.vertices[ids[0][:n_points]], n_lm, seed=config.seed
+        )
+        lms = [x[lines] for x in ids]
+        return init_network(meshes, bases, ie, method="landmarks", landmarks=lms), lines
+    raise ValueError(
+        f"unknown --init {config.init!r}: use one of {ds.init_map_sets}, 'auto' or 'landmarks:L'"
+    )
+
+
+def _gt_subset(n_points: int, max_points: int | None, exclude, seed: int) -> np.ndarray:
+    keep = np.setdiff1d(np.arange(n_points), [] if exclude is None else exclude)
+    if max_points is None or keep.size <= max_points:
+        return keep
+    return np.sort(np.random.default_rng(seed).choice(keep, max_points, replace=False))
+
+
+def _evaluate(ds, names, shapes, pairs, results, config, lm_lines) -> dict:
+    """Per method: the metric arrays of one collection."""
+    out = {m: {"errors": [], "sym_errors": [], "bij": [], "cycle": []} for m in results}
+    has_gt = ds.gt_kind is not None
+    has_sym = has_gt and ds.has_symmetric_gt
+    idx = {n: t for t, n in enumerate(names)}
+    by_target: dict[str, list[tuple[str, str]]] = {}
+    for a, b in pairs:
+        by_target.setdefault(b, []).append((a, b))
+    maps = {m: {} for m in results}
+    for m, res in results.items():
+        for a, b in pairs:
+            maps[m][(a, b)] = res.p2p(idx[a], idx[b])
+    if has_gt:
+        for b, group in by_target.items():
+            target = shapes[idx[b]].mesh
+            # One solver per target; its cache holds the fields of the GT points, shared
+            # by every pair and method landing on this shape.
+            solver = GeodesicSolver(target, cache_bytes=8 * target.n_vertices * 2200)
+            for a, _ in group:
+                ids_a, ids_b = ds.gt_correspondence(a, b)
+                sub = _gt_subset(len(ids_a), config.max_gt_points, lm_lines, config.seed)
+                sym = ds.gt_correspondence(a, b, symmetric=True)[1] if has_sym else None
+                for m in results:
+                    p2p = maps[m][(a, b)]
+                    e = geodesic_error(target, p2p, ids_a[sub], ids_b[sub], solver)
+                    out[m]["errors"].append(e)
+                    if sym is not None:
+                        es = geodesic_error(target, p2p, ids_a[sub], sym[sub], solver)
+                        out[m]["sym_errors"].append(es if es.mean() < e.mean() else e)
+    rng = np.random.default_rng(config.seed)
+    n = len(names)
+    cycles = [
+        tuple(rng.choice(n, 3, replace=False)) for _ in range(config.n_cycles if n > 2 else 0)
+    ]
+    for m, res in results.items():
+        # A method (or the input) without the reverse map or the cycle's maps is skipped.
+        for a, b in pairs:
+            i, j = idx[a], idx[b]
+            try:
+                back = res.p2p(j, i)
+            except KeyError:
+                continue
+            out[m]["bij"].append(bijectivity_error(shapes[i].mesh, maps[m][(a, b)], back).mean())
+        for a, b, c in cycles:
+            try:
+                cyc = [res.p2p(a, b), res.p2p(b, c), res.p2p(c, a)]
+            except KeyError:
+                continue
+            out[m]["cycle"].append(cycle_error(shapes[a].mesh, cyc).mean())
+    return out
+
+
+def run_benchmark(
+    dataset_dir: str | Path,
+    config: BenchmarkConfig,
+    *,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Run ``config.methods`` side by side; return the results as a JSON-able dict."""
+    from . import __version__
+    from .methods import make_method
+
+    say = progress or (lambda msg: None)
+    ds = load_dataset(dataset_dir)
+    colls = config.collections or list(ds.collections)
+    unknown = [c for c in colls if c not in ds.collections]
+    if unknown:
+        raise ValueError(f"{ds.name}: unknown collections {unknown} (have {list(ds.collections)})")
+    report = {
+        "dataset": ds.name,
+        "dataset_dir": str(dataset_dir),
+        "init": config.init,
+        "methods": config.methods,
+        "params": {
+            "k_init": config.k_init,
+            "k_final": config.k_final,
+            "step": config.step,
+            "n_samples": config.n_samples,
+            "max_gt_points": config.max_gt_points,
+            "n_cycles": config.n_cycles,
+            "seed": config.seed,
+            **config.params,
+        },
+        "versions": _versions(__version__),
+        "collections": {},
+    }
+    method_params = dict(
+        k_init=config.k_init,
+        k_final=config.k_final,
+        step=config.step,
+        seed=config.seed,
+        **config.params,
+    )
+    for coll in colls:
+        names = ds.collections[coll]
+        t0 = time.perf_counter()
+        meshes = [ds.load_mesh(n) for n in names]
+        shapes = prepare_shapes(
+            meshes, config.k_final, n_samples=config.n_samples, seed=config.seed
+        )
+        t_bases = time.perf_counter() - t0
+        edges = _edges_for_init(ds, config, names)
+        if not edges:
+            say(f"{coll}: no initial maps, skipped")
+            continue
+        t0 = time.perf_counter()
+        init, lm_lines = _initial_maps(ds, config, names, shapes, edges)
+        t_init = time.perf_counter() - t0
+        network = MapNetwork.from_shapes(shapes, init, require_connected=False)
+        pairs = _eval_pairs(ds, names, edges)
+        results = {"initial": _InitialMaps(init)}
+        seconds = {"initial": {"total": 0.0}}
+        for m in config.methods:
+            say(f"{coll}: {m} on {len(names)} shapes, {len(edges)} edges")
+            t0 = time.perf_counter()
+            res = make_method(m, **method_params).fit(shapes, network)
+            total = time.perf_counter() - t0
+            results[m] = res
+            seconds[m] = {**{k: float(v) for k, v in res.seconds.items()}, "total": total}
+        say(f"{coll}: evaluating {len(pairs)} pairs")
+        t0 = time.perf_counter()
+        metrics = _evaluate(ds, names, shapes, pairs, results, config, lm_lines)
+        report["collections"][coll] = {
+            "n_shapes": len(names),
+            "n_edges": len(edges),
+            "n_pairs": len(pairs),
+            "seconds_bases": t_bases,
+            "seconds_init": t_init,
+            "seconds_eval": time.perf_counter() - t0,
+            "methods": {m: _summary(metrics[m], seconds[m], len(edges)) for m in results},
+            "_errors": {m: metrics[m]["errors"] for m in results},
+        }
+    return report
+
+
+@dataclass
+class _InitialMaps:
+    """The input maps behind the method interface, so they are evaluated the same way."""
+
+    maps: dict
+
+    seconds: dict = field(default_factory=dict)
+
+    def p2p(self, i: int, j: int) -> np.ndarray:
+        return self.maps[(i, j)]
+
+
+def _mean(xs) -> float | None:
+    xs = [np.asarray(x, dtype=float).ravel() for x in xs]
+    if not xs:
+        return None
+    return float(np.concatenate(xs).mean())
+
+
+def _summary(metric: dict, seconds: dict, n_edges: int) -> dict:
+    return {
+        "error": _mean(metric["errors"]),
+        "symmetric_error": _mean(metric["sym_errors"]),
+        "bijectivity": _mean([metric["bij"]]) if metric["bij"] else None,
+        "cycle": _mean([metric["cycle"]]) if metric["cycle"] else None,
+        "seconds": seconds,
+        "seconds_per_edge": seconds.get("total", 0.0) / max(n_edges, 1),
+    }
+
+
+def _versions(czo_version: str) -> dict:
+    import numpy
+    import scipy
+
+    return {
+        "czo": czo_version,
+        "numpy": numpy.__version__,
+        "scipy": scipy.__version__,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cores": n_cores(),
+    }
+
+
+def _overall(report: dict) -> dict:
+    """Per method: metrics pooled over collections (errors weighted by points)."""
+    pooled: dict[str, dict] = {}
+    for c in report["collections"].values():
+        for m, s in c["methods"].items():
+            p = pooled.setdefault(
+                m,
+                {
+                    "error": [],
+                    "symmetric_error": [],
+                    "bijectivity": [],
+                    "cycle": [],
+                    "total": 0.0,
+                    "edges": 0,
+                },
+            )
+            for key in ("error", "symmetric_error", "bijectivity", "cycle"):
+                if s[key] is not None:
+                    p[key].append((s[key], c["n_pairs"]))
+            p["total"] += s["seconds"].get("total", 0.0)
+            p["edges"] += c["n_edges"]
+    out = {}
+    for m, p in pooled.items():
+        row = {}
+        for key in ("error", "symmetric_error", "bijectivity", "cycle"):
+            vals = p[key]
+            row[key] = (
+                float(sum(v * w for v, w in vals) / sum(w for _, w in vals)) if vals else None
+            )
+        row["seconds"] = p["total"]
+        row["seconds_per_edge"] = p["total"] / max(p["edges"], 1)
+        out[m] = row
+    return out
+
+
+def format_table(report: dict) -> str:
+    """Markdown table: one row per method, pooled over collections, then per collection."""
+
+    def cell(v, scale=1e3):
+        return "–" if v is None else f"{v * scale:.1f}"
+
+    lines = [
+        f"# {report['dataset']}: init `{report['init']}`",
+        "",
+        f"k {report['params']['k_init']} → {report['params']['k_final']} step "
+        f"{report['params']['step']}, {report['params']['n_samples']} samples; errors × 10⁻³ "
+        "(geodesic / √area; bijectivity and cycles Euclidean / √area); "
+        f"{report['versions']['cores']} cores.",
+        "",
+        "| method | error | sym. error | bijectivity | 3-cycle | runtime (s) | s / edge |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m, r in _overall(report).items():
+        lines.append(
+            f"| {m} | {cell(r['error'])} | {cell(r['symmetric_error'])} | "
+            f"{cell(r['bijectivity'])} | {cell(r['cycle'])} | "
+            + ("–" if m == "initial" else f"{r['seconds']:.1f}")
+            + " | "
+            + ("–" if m == "initial" else f"{r['seconds_per_edge']:.3f}")
+            + " |"
+        )
+    lines += ["", "Per collection (error × 10⁻³):", ""]
+    methods = (
+        list(next(iter(report["collections"].values()))["methods"]) if report["collections"] else []
+    )
+    lines.append("| collection | shapes | edges | pairs | " + " | ".join(methods) + " |")
+    lines.append("|---" * (4 + len(methods)) + "|")
+    for c, data in report["collections"].items():
+        vals = []
+        for m in methods:
+            s = data["methods"][m]
+            vals.append(cell(s["error"] if s["error"] is not None else s["bijectivity"]))
+        lines.append(
+            f"| {c} | {data['n_shapes']} | {data['n_edges']} | {data['n_pairs']} | "
+            + " | ".join(vals)
+            + " |"
+        )
+    if report["collections"] and all(
+        d["methods"][methods[0]]["error"] is None for d in report["collections"].values()
+    ):
+        lines.append("")
+        lines.append("(no ground truth: the per-collection numbers are bijectivity)")
+    return "\n".join(lines) + "\n"
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def write_report(report: dict, out_dir: str | Path) -> list[Path]:
+    """Write ``results.json``, ``results.md`` and curve PNGs into ``out_dir``."""
+    from .plot import plot_error_curves
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    pooled: dict[str, list[np.ndarray]] = {}
+    for c, data in report["collections"].items():
+        errs = data["_errors"]
+        curves, means = {}, {}
+        for m, e in errs.items():
+            if e:
+                arr = np.concatenate([np.ravel(x) for x in e])
+                pooled.setdefault(m, []).append(arr)
+                curves[m] = cumulative_curve(arr)
+                means[m] = float(arr.mean())
+        if curves:
+            written.append(
+                plot_error_curves(
+                    curves,
+                    out / f"curves_{c}.png",
+                    title=f"{report['dataset']} / {c}",
+                    mean_errors=means,
+                )
+            )
+    if len(report["collections"]) > 1 and pooled:
+        curves = {m: cumulative_curve(np.concatenate(v)) for m, v in pooled.items()}
+        means = {m: float(np.concatenate(v).mean()) for m, v in pooled.items()}
+        written.append(
+            plot_error_curves(
+                curves, out / "curves_all.png", title=report["dataset"], mean_errors=means
+            )
+        )
+    clean = {
+        **report,
+        "overall": _overall(report),
+        "collections": {
+            c: {k: v for k, v in d.items() if not k.startswith("_")}
+            for c, d in report["collections"].items()
+        },
+    }
+    _atomic_write(out / "results.json", json.dumps(clean, indent=2))
+    _atomic_write(out / "results.md", format_table(report))
+    return [out / "results.json", out / "results.md", *written]
+
+
+def parse_methods(text: str) -> list[str]:
+    return [m.strip() for m in text.split(",") if m.strip()]
