@@ -118,8 +118,9 @@ def run(args: argparse.Namespace) -> dict:
             done += 1
             print(
                 f"[{done}/{len(pairs)}] {a} -> {b}: "
-                + ", ".join(f"{m} {rec[f'{m}_init_err']:.4f}/{rec[f'{m}_zoomout_err']:.4f}"
-                            for m in METHODS),
+                + ", ".join(
+                    f"{m} {rec[f'{m}_init_err']:.4f}/{rec[f'{m}_zoomout_err']:.4f}" for m in METHODS
+                ),
                 flush=True,
             )
     keys = [k for k in records[0] if k not in ("source", "target")]

@@ -26,6 +26,7 @@ from concurrent.futures import Executor
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .knn import mutual_nearest_neighbors, nearest_neighbors
 from .latent import cclb
@@ -176,6 +177,12 @@ class ConsistentZoomOut:
 
     def fit(self, shapes: Sequence[Shape], network: MapNetwork) -> CZOResult:
         """Refine ``network`` (maps ``T_ij`` on the shapes' vertices) into a :class:`CZOResult`."""
+        # Every step is many small products: one BLAS thread, parallelism across tasks
+        # (measured: multi-threaded OpenBLAS made the small GEMMs and the eigh 10x slower).
+        with threadpool_limits(1):
+            return self._fit(shapes, network)
+
+    def _fit(self, shapes: Sequence[Shape], network: MapNetwork) -> CZOResult:
         n = len(shapes)
         if network.n_shapes != n:
             raise NetworkError(f"network has {network.n_shapes} shapes, {n} were given")

@@ -174,7 +174,9 @@ def landmark_descriptors(
     """
     landmarks = np.asarray(landmarks)
     if landmarks.ndim != 1 or not np.issubdtype(landmarks.dtype, np.integer):
-        raise ValueError(f"landmarks must be a 1-D int array, got {landmarks.dtype} {landmarks.shape}")
+        raise ValueError(
+            f"landmarks must be a 1-D int array, got {landmarks.dtype} {landmarks.shape}"
+        )
     if landmarks.size and (landmarks.min() < 0 or landmarks.max() >= basis.n_vertices):
         raise ValueError(
             f"landmark ids out of range [0, {basis.n_vertices - 1}] "

@@ -108,7 +108,9 @@ def extend_result(
             p2p, n_new, psi[j].shape[0], f"map {new.name} -> {result.names[j]}"
         )
     for j, p2p in maps_to_new.items():
-        maps_to_new[j] = check_p2p(p2p, psi[j].shape[0], n_new, f"map {result.names[j]} -> {new.name}")
+        maps_to_new[j] = check_p2p(
+            p2p, psi[j].shape[0], n_new, f"map {result.names[j]} -> {new.name}"
+        )
 
     rng = np.random.default_rng(seed)
     samples = [

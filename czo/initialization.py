@@ -228,6 +228,8 @@ def _solve_fmap(
     solver: str = "cg",
 ) -> np.ndarray:
     """``C_ij (k_j, k_i)`` minimising the objective of the module docstring."""
+    if solver not in ("cg", "cholesky"):
+        raise ValueError(f"unknown solver {solver!r}; use 'cg' or 'cholesky'")
     k_j, k_i = coef_j.shape[0], coef_i.shape[0]
     scale = max(float(evals_i[-1]), float(evals_j[-1]), 1e-300)
     lap_pen = ((evals_i[None, :] - evals_j[:, None]) / scale) ** 2  # (k_j, k_i)
@@ -242,8 +244,6 @@ def _solve_fmap(
     if solver == "cholesky":
         H, b = _normal_matrix(coef_i, coef_j, lap_pen, ops_i, ops_j, w_desc, w_lap, w_orient)
         return sla.solve(H, b, assume_a="pos", overwrite_a=True).reshape(k_j, k_i)
-    if solver != "cg":
-        raise ValueError(f"unknown solver {solver!r}; use 'cg' or 'cholesky'")
     return _pcg_fmap(coef_i, coef_j, lap_pen, ops_i, ops_j, w_desc, w_lap, w_orient)
 
 
@@ -261,7 +261,8 @@ def _pcg_fmap(
 
     The operator ``C -> C G_i + G_j C + w_lap pen * C - wo sum_f (O_j C O_i^T + O_j^T C O_i)``
     costs ``O(d_o k^3)``; the preconditioner is the exact block diagonal of ``H`` (one
-    ``(k_i, k_i)`` block per row of ``C``), which captures all but the cross terms.
+    ``(k_i, k_i)`` block per row of ``C``), which leaves out only the cross terms between
+    rows.
     """
     k_j, k_i = lap_pen.shape
     wd = w_desc / coef_i.shape[1]
@@ -278,6 +279,9 @@ def _pcg_fmap(
 
     blocks = np.broadcast_to(gram_i, (k_j, k_i, k_i)).copy()
     blocks[:, np.arange(k_i), np.arange(k_i)] += diag + np.diag(gram_j)[:, None]
+    # Cross terms inside a block come from diag(O_j); zero for antisymmetric operators.
+    diag_j = np.einsum("frr->fr", ops_j)
+    blocks -= wo * np.einsum("fr,fab->rab", diag_j, ops_i + ops_i_t)
     blocks_inv = np.linalg.inv(blocks)
 
     def precondition(R: np.ndarray) -> np.ndarray:
@@ -341,6 +345,10 @@ def fmap_from_features(
     ops_i, ops_j = feat_i.orient_ops, feat_j.orient_ops
     if ops_i is None or ops_j is None:
         ops_i = ops_j = None
+    elif ops_i.shape[0] != ops_j.shape[0]:
+        raise ValueError(
+            f"orientation operator counts differ: {ops_i.shape[0]} on S_i, {ops_j.shape[0]} on S_j"
+        )
     elif orientation == "reversing":
         ops_j = -ops_j
     return _solve_fmap(
@@ -411,7 +419,9 @@ def fmap_from_descriptors(
         if ops is not None:
             ops = np.asarray(ops, dtype=np.float64)
             if ops.ndim != 3 or ops.shape[1:] != (k, k):
-                raise ValueError(f"orient_ops[{side}] has shape {ops.shape}, expected (d_o, {k}, {k})")
+                raise ValueError(
+                    f"orient_ops[{side}] has shape {ops.shape}, expected (d_o, {k}, {k})"
+                )
             ops = _unit_frobenius(ops)
         feats.append(ShapeFeatures(small, coefs, ops))
     return fmap_from_features(
@@ -498,8 +508,12 @@ def init_from_landmarks(
             f"landmark lists differ in length: {landmarks_i.shape} on {mesh_i.name or 'S_i'}, "
             f"{landmarks_j.shape} on {mesh_j.name or 'S_j'}"
         )
-    feat_i = shape_features(mesh_i, basis_i, k=k, n_descriptors=n_descriptors, landmarks=landmarks_i)
-    feat_j = shape_features(mesh_j, basis_j, k=k, n_descriptors=n_descriptors, landmarks=landmarks_j)
+    feat_i = shape_features(
+        mesh_i, basis_i, k=k, n_descriptors=n_descriptors, landmarks=landmarks_i
+    )
+    feat_j = shape_features(
+        mesh_j, basis_j, k=k, n_descriptors=n_descriptors, landmarks=landmarks_j
+    )
     return _p2p_from_features(feat_i, feat_j, n_jobs, w_lap=w_lap, w_orient=w_orient)
 
 
@@ -565,9 +579,7 @@ def rigid_icp(
     return moved, p2p.astype(np.int64)
 
 
-def init_rigid(
-    mesh_i: Mesh, mesh_j: Mesh, *, n_iter: int = 30, scale: bool = False
-) -> np.ndarray:
+def init_rigid(mesh_i: Mesh, mesh_j: Mesh, *, n_iter: int = 30, scale: bool = False) -> np.ndarray:
     """Initial map ``T_ij : S_i -> S_j`` for shapes roughly aligned in 3-D.
 
     Rigid ICP (:func:`rigid_icp`, vertex areas as weights) from the centroid-matched pose,

@@ -355,9 +355,7 @@ def _read(z, path: Path) -> tuple[CZOResult | EdgeMapsResult, ResultMeta]:
             raise ResultError(f"{path}: corrupt result file: embedding rows do not match shapes")
         if cclb.shape[0] != len(n) or cclb.shape[2] != emb.shape[1]:
             raise ResultError(f"{path}: corrupt result file: CCLB does not match embeddings")
-        embeddings = [
-            emb[offsets[t] : offsets[t + 1]].astype(np.float64) for t in range(len(n))
-        ]
+        embeddings = [emb[offsets[t] : offsets[t + 1]].astype(np.float64) for t in range(len(n))]
         result = CZOResult(
             names=list(meta.names),
             embeddings=embeddings,

@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .knn import nearest_neighbors
 from .maps import check_p2p, pinv_lstsq
@@ -103,11 +104,15 @@ def zoomout(
     # The first encoding uses the given dense images; later ones map samples to samples.
     target_rows = basis_j.evecs[p2p_ij[samples_i]]
     fmap_ji = None
-    for t, k in enumerate(ks):
-        fmap_ji = pinv_lstsq(phi_i[:, :k]) @ target_rows[:, :k]
-        if t + 1 < len(ks):
-            sub = nearest_neighbors(phi_i[:, :k], phi_j_samples[:, :k] @ fmap_ji.T, n_jobs=n_jobs)
-            target_rows = phi_j_samples[sub]
+    # Small products: one BLAS thread is faster than two fighting over them.
+    with threadpool_limits(1):
+        for t, k in enumerate(ks):
+            fmap_ji = pinv_lstsq(phi_i[:, :k]) @ target_rows[:, :k]
+            if t + 1 < len(ks):
+                sub = nearest_neighbors(
+                    phi_i[:, :k], phi_j_samples[:, :k] @ fmap_ji.T, n_jobs=n_jobs
+                )
+                target_rows = phi_j_samples[sub]
     k = ks[-1]
     dense = nearest_neighbors(
         basis_i.evecs[:, :k], basis_j.evecs[:, :k] @ fmap_ji.T, n_jobs=n_jobs

@@ -107,9 +107,13 @@ def test_orientation_operator_sign_on_a_plane():
     mesh = _flat_square()
     assert np.all(face_normals(mesh)[:, 2] > 0.99)
     mass = vertex_areas(mesh.vertices, mesh.faces)
-    fake = Basis(np.zeros(2), np.column_stack([np.ones(mesh.n_vertices), mesh.vertices[:, 1]]), mass)
+    fake = Basis(
+        np.zeros(2), np.column_stack([np.ones(mesh.n_vertices), mesh.vertices[:, 1]]), mass
+    )
     op = orientation_operator(mesh, fake, mesh.vertices[:, 0])
-    np.testing.assert_allclose(op[0], [0.0, face_areas(mesh.vertices, mesh.faces).sum()], atol=1e-12)
+    np.testing.assert_allclose(
+        op[0], [0.0, face_areas(mesh.vertices, mesh.faces).sum()], atol=1e-12
+    )
     flipped = Mesh(mesh.vertices, mesh.faces[:, ::-1].copy())
     np.testing.assert_allclose(orientation_operator(flipped, fake, mesh.vertices[:, 0]), -op)
 
@@ -136,5 +140,7 @@ def test_orientation_operators_commute_with_vertex_order(shape, permuted):
     ops = orientation_operators(mesh, basis, wks(basis, 10)[:, [2, 7]], k=20)
     ops_p = orientation_operators(copy, basis_p, wks(basis_p, 10)[:, [2, 7]], k=20)
     # The permuted basis equals the original up to eigenvector signs s: O_p = S O S.
-    signs = np.sign(np.sum(basis_p.evecs[:, :20] * basis.evecs[perm, :20] * basis.mass[perm, None], 0))
+    signs = np.sign(
+        np.sum(basis_p.evecs[:, :20] * basis.evecs[perm, :20] * basis.mass[perm, None], 0)
+    )
     np.testing.assert_allclose(ops_p, signs[:, None] * ops * signs[None, :], atol=1e-8)

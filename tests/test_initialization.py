@@ -54,11 +54,13 @@ def mean_error(coll, i: int, j: int, p2p_ij: np.ndarray) -> float:
 # ---- the functional map problem -------------------------------------------------------------
 
 
-def _random_features(rng, k: int, d: int, d_o: int) -> ShapeFeatures:
+def _random_features(rng, k: int, d: int, d_o: int, antisymmetric: bool) -> ShapeFeatures:
     evals = np.sort(rng.uniform(0, 50, k))
     fake = Basis(evals, np.zeros((3, k)), np.ones(3))
     ops = rng.standard_normal((d_o, k, k))
-    return ShapeFeatures(fake, rng.standard_normal((k, d)), ops - ops.transpose(0, 2, 1))
+    if antisymmetric:  # like real orientation operators
+        ops = ops - ops.transpose(0, 2, 1)
+    return ShapeFeatures(fake, rng.standard_normal((k, d)), ops)
 
 
 def _least_squares_fmap(fi, fj, w_lap, w_orient):
@@ -80,9 +82,11 @@ def _least_squares_fmap(fi, fj, w_lap, w_orient):
 
 
 @pytest.mark.parametrize("solver", ["cg", "cholesky"])
-def test_fmap_solvers_match_explicit_least_squares(solver):
+@pytest.mark.parametrize("antisymmetric", [True, False])
+def test_fmap_solvers_match_explicit_least_squares(solver, antisymmetric):
     rng = np.random.default_rng(0)
-    fi, fj = _random_features(rng, 7, 9, 3), _random_features(rng, 7, 9, 3)
+    fi = _random_features(rng, 7, 9, 3, antisymmetric)
+    fj = _random_features(rng, 7, 9, 3, antisymmetric)
     expected = _least_squares_fmap(fi, fj, 0.05, 0.2)
     got = fmap_from_features(fi, fj, w_lap=0.05, w_orient=0.2, solver=solver)
     np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-9)
@@ -116,7 +120,9 @@ def test_fmap_from_descriptors_on_permuted_copy_is_a_permutation(coll, bases):
     fmap_ij = fmap_from_descriptors(basis, basis_c, desc, desc_c, orient_ops=(ops, ops_c))
     assert fmap_ij.shape == (50, 50)
     # Eigenvectors agree up to sign: C is (nearly) the diagonal sign matrix.
-    signs = np.sign(np.sum(basis_c.evecs[:, :50] * basis.evecs[perm, :50] * basis.mass[perm, None], 0))
+    signs = np.sign(
+        np.sum(basis_c.evecs[:, :50] * basis.evecs[perm, :50] * basis.mass[perm, None], 0)
+    )
     np.testing.assert_allclose(np.diag(fmap_ij)[:20], signs[:20], atol=0.05)
     p2p_ji = p2p_from_fmap(fmap_ij, basis.evecs[:, :50], basis_c.evecs[:, :50])
     np.testing.assert_array_equal(p2p_ji, perm)
@@ -131,10 +137,13 @@ def test_orientation_term_tells_mirror_images_apart(coll, bases):
     basis_m = compute_basis(mirror, K_BASIS, cache=False)
     feat, feat_m = shape_features(mesh, basis), shape_features(mirror, basis_m)
     identity = np.arange(mesh.n_vertices)
-    for orientation, expect_exact in (("reversing", True), ("direct", False)):
+    correct = {}
+    for orientation in ("reversing", "direct"):
         fmap_mi = fmap_from_features(feat_m, feat, orientation=orientation)
         p2p_im = p2p_from_fmap(fmap_mi, feat_m.basis.evecs, feat.basis.evecs)
-        assert (np.mean(p2p_im == identity) > 0.99) == expect_exact
+        correct[orientation] = np.mean(p2p_im == identity)
+    assert correct["reversing"] > 0.99
+    assert correct["direct"] < 0.2
 
 
 # ---- initialisers on the generated collection -------------------------------------------------
@@ -144,7 +153,7 @@ def test_init_automatic_is_accurate(coll, bases):
     for i, j in [(0, 1), (2, 0)]:
         p2p = init_automatic(coll.meshes[i], coll.meshes[j], bases[i], bases[j])
         assert p2p.shape == (coll.meshes[i].n_vertices,) and p2p.dtype == np.int64
-        # Total area 1: the shapes are about 1.5 long; an edge is about 0.035.
+        # Total area 1: the shapes are about 0.95 long; an edge is about 0.035.
         assert mean_error(coll, i, j, p2p) < 0.04
 
 

@@ -45,7 +45,9 @@ def test_knn_graph_is_symmetric_and_repairs_disconnection():
     assert is_connected(12, edges)
     assert set(edges) == set(symmetrize_edges(edges))
     cluster = np.repeat(np.arange(3), 4)
-    between = {tuple(sorted((cluster[i], cluster[j]))) for i, j in edges if cluster[i] != cluster[j]}
+    between = {
+        tuple(sorted((cluster[i], cluster[j]))) for i, j in edges if cluster[i] != cluster[j]
+    }
     assert between == {(0, 1), (1, 2)}
     assert sum(cluster[i] != cluster[j] for i, j in edges) == 4  # two links, both ways
     # Each shape keeps its nearest neighbour.

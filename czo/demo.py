@@ -1,0 +1,197 @@
+"""``python -m czo.demo --out DIR`` (``make demo``): the whole pipeline on generated shapes.
+
+1. generate a near-isometric collection with exact ground truth
+   (:mod:`czo.datasets.synthetic`) and write it as a dataset folder ``DIR/data``;
+2. build a sparse network (each shape linked to 2-4 others, both ways) of noisy initial maps,
+   a quarter of them badly wrong (a rotation of the surface about its long axis), and write
+   them as map files ``DIR/data/init_maps/{source}_{target}.map``;
+3. refine it with ZoomOut (each edge alone) and CZO-iso, through the functions that
+   ``czo sync`` runs (:func:`czo.cli.read_map_folder`, :func:`czo.cli.refine`, ...);
+4. print the mean geodesic error against the ground truth and the bijectivity of the
+   initial, ZoomOut and CZO-iso maps, write ``DIR/result.npz`` (CZO-iso) and
+   ``DIR/demo.png`` (colour transfer along a badly initialised edge).
+
+About a minute on two cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .cli import find_meshes, load_meshes, network_quality, progress_bar, read_map_folder, refine
+from .datasets.described import load_dataset
+from .datasets.synthetic import SyntheticCollection, make_collection, write_collection
+from .geodesic import GeodesicSolver
+from .mapio import write_p2p
+from .metrics import geodesic_error
+from .network import MapNetwork, prepare_shapes
+from .plot import render_meshes, vertex_colors
+from .results import ResultMeta, save_result
+
+__all__ = ["demo_network", "run_demo", "main"]
+
+SCHEDULE = (20, 100, 5)
+N_SAMPLES = 1000
+
+
+def demo_network(
+    coll: SyntheticCollection, bad_fraction: float = 0.25, seed: int = 0
+) -> tuple[dict[tuple[int, int], np.ndarray], set[tuple[int, int]]]:
+    """Sparse noisy network: a ring plus chords between even shapes, both directions.
+
+    Returns
+    -------
+    maps : ``{(i, j): p2p_ij}``, int64 ``(n_i,)`` maps ``S_i -> S_j``: ``noisy_map`` (noise
+        0.05) on most edges, ``rotated_map`` (1.2 rad) on ``bad_fraction`` of them.
+    bad : the badly wrong edges; no shape has all its edges bad.
+    """
+    n = len(coll.meshes)
+    pairs = {tuple(sorted((i, (i + 1) % n))) for i in range(n)}
+    pairs |= {tuple(sorted((i, (i + 2) % n))) for i in range(0, n, 2)}
+    edges = [(i, j) for a, b in sorted(pairs) for i, j in ((a, b), (b, a))]
+    rng = np.random.default_rng(seed)
+    n_bad = int(np.ceil(bad_fraction * len(edges)))
+    while True:  # redraw until every shape keeps a good edge in each direction
+        bad = {edges[t] for t in rng.permutation(len(edges))[:n_bad]}
+        if all(any(e not in bad for e in edges if e[0] == s) for s in range(n)) and all(
+            any(e not in bad for e in edges if e[1] == s) for s in range(n)
+        ):
+            break
+    maps = {
+        e: coll.rotated_map(*e, 1.2) if e in bad else coll.noisy_map(*e, 0.05, rng) for e in edges
+    }
+    return maps, bad
+
+
+def _write_maps(maps: dict, names: Sequence[str], folder: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    for (i, j), p2p in maps.items():
+        write_p2p(folder / f"{names[i]}_{names[j]}.map", p2p, base=0)
+
+
+def run_demo(
+    out: str | Path,
+    *,
+    n_shapes: int = 8,
+    n_vertices: int = 3000,
+    seed: int = 0,
+    quiet: bool = False,
+) -> dict[str, dict[str, float]]:
+    """Run the demo into folder ``out``; returns ``{row: {"error", "bad", "bijectivity"}}``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
+
+    say(f"generating {n_shapes} shapes of about {n_vertices} vertices ...")
+    coll = make_collection(n_shapes, n_vertices, seed=seed)
+    data = write_collection(coll, out / "data")
+    maps, bad = demo_network(coll, seed=seed)
+    _write_maps(maps, coll.names, data / "init_maps")
+    with open(data / "dataset.toml", "a", encoding="utf-8") as fh:
+        fh.write('[init_maps.demo]\nfiles = "init_maps/{source}_{target}.map"\nbase = 0\n')
+
+    # From here on exactly what `czo sync` does with these files.
+    paths = find_meshes(data / "meshes")
+    meshes = load_meshes(paths)
+    names = [m.name for m in meshes]
+    network = MapNetwork.from_shapes(
+        meshes, read_map_folder(data / "init_maps", names, [m.n_vertices for m in meshes], 0)
+    )
+    shapes = prepare_shapes(
+        meshes, SCHEDULE[1], n_samples=N_SAMPLES, progress=progress_bar("bases", n_shapes, quiet)
+    )
+    say(f"network: {len(network.edges)} directed edges, {len(bad)} of them badly wrong")
+    outputs = {"initial maps": lambda i, j: network.maps[(i, j)]}
+    results = {}
+    for label, method in (("ZoomOut", "zoomout"), ("CZO-iso", "czo-iso")):
+        t0 = time.perf_counter()
+        results[method] = refine(method, shapes, network, SCHEDULE, quiet=quiet)
+        say(f"{label}: {time.perf_counter() - t0:.1f} s")
+        outputs[label] = results[method].p2p
+
+    ds = load_dataset(data)
+    solvers = {j: GeodesicSolver(meshes[j], cache_bytes=64 * 2**20) for j in range(n_shapes)}
+    table: dict[str, dict[str, float]] = {}
+    per_edge: dict[str, dict[tuple[int, int], float]] = {}
+    for label, p2p in outputs.items():
+        errs = {}
+        for i, j in network.edges:
+            ids_i, ids_j = ds.gt_correspondence(names[i], names[j])
+            errs[(i, j)] = geodesic_error(meshes[j], p2p(i, j), ids_i, ids_j, solvers[j]).mean()
+        per_edge[label] = errs
+        table[label] = {
+            "error": float(np.mean(list(errs.values()))),
+            "bad": float(np.mean([errs[e] for e in bad])),
+            "bijectivity": network_quality(meshes, network.edges, p2p)["bijectivity"],
+        }
+
+    meta = ResultMeta.from_meshes(
+        meshes,
+        paths,
+        network.edges,
+        method="czo-iso",
+        info={
+            "demo": True,
+            "k_init": SCHEDULE[0],
+            "k_final": SCHEDULE[1],
+            "step": SCHEDULE[2],
+            "samples": N_SAMPLES,
+            "laplacian": "cotan",
+            "init": "maps",
+        },
+    )
+    result_path = save_result(results["czo-iso"], out / "result.npz", meta)
+
+    # The bad edge CZO-iso repairs most: its source coloured through each map.
+    i, j = max(bad, key=lambda e: per_edge["initial maps"][e] - per_edge["CZO-iso"][e])
+    colors_j = vertex_colors(meshes[j])
+    png = render_meshes(
+        [meshes[j]] + [meshes[i]] * 3,
+        [colors_j] + [colors_j[outputs[k](i, j)] for k in ("initial maps", "ZoomOut", "CZO-iso")],
+        out / "demo.png",
+        titles=[
+            f"{names[j]} (colours)",
+            f"{names[i]}: initial map",
+            f"{names[i]}: ZoomOut",
+            f"{names[i]}: CZO-iso",
+        ],
+    )
+
+    say("")
+    say(f"mean geodesic error vs ground truth ({len(network.edges)} edges, unit-area shapes):")
+    say(f"{'':14s}{'all edges':>11s}{'bad edges':>11s}{'bijectivity':>13s}")
+    for label, row in table.items():
+        say(f"{label:14s}{row['error']:11.4f}{row['bad']:11.4f}{row['bijectivity']:13.4f}")
+    say("")
+    say(f"wrote {data}  (meshes, ground truth, initial maps, dataset.toml)")
+    say(f"wrote {result_path}  (CZO-iso result: czo export / show / add)")
+    say(f"wrote {png}  ({names[i]} -> {names[j]}, a badly initialised edge)")
+    say(f"total {time.perf_counter() - t_start:.0f} s.  Same with the command line:")
+    say(f"  czo sync {data / 'meshes'} --maps {data / 'init_maps'} --map-base 0 --out r.npz")
+    say(f"  czo show r.npz --curves --gt {data} --png curves.png")
+    return table
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m czo.demo", description=__doc__.split("\n")[0])
+    parser.add_argument("--out", default="demo_out", help="output folder (demo_out)")
+    parser.add_argument("--shapes", type=int, default=8, help="number of shapes (8)")
+    parser.add_argument("--vertices", type=int, default=3000, help="vertices per shape (3000)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--quiet", "-q", action="store_true")
+    args = parser.parse_args(argv)
+    run_demo(
+        args.out, n_shapes=args.shapes, n_vertices=args.vertices, seed=args.seed, quiet=args.quiet
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
