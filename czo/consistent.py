@@ -30,7 +30,7 @@ from threadpoolctl import threadpool_limits
 
 from .knn import mutual_nearest_neighbors, nearest_neighbors
 from .latent import cclb
-from .network import MapNetwork, NetworkError, Shape, run_tasks
+from .network import MapNetwork, NetworkError, Shape, run_tasks, shape_index
 from .voting import voting_weights
 from .zoomout import dimension_schedule
 
@@ -66,14 +66,7 @@ class CZOResult:
     params: dict = field(default_factory=dict)
 
     def index(self, shape: int | str) -> int:
-        if isinstance(shape, (int, np.integer)):
-            if not 0 <= int(shape) < len(self.names):
-                raise IndexError(f"shape index {shape} out of range (n = {len(self.names)})")
-            return int(shape)
-        try:
-            return self.names.index(shape)
-        except ValueError:
-            raise KeyError(f"unknown shape {shape!r}") from None
+        return shape_index(self.names, shape)
 
     def p2p(self, i: int | str, j: int | str, *, n_jobs: int | None = None) -> np.ndarray:
         """Dense map ``T_ij : S_i -> S_j`` (int ``(n_i,)``) for any pair, by Eq. (5)."""

@@ -45,7 +45,9 @@ def lumped_mass(vertices: np.ndarray, faces: np.ndarray) -> sp.dia_matrix:
     return sp.diags(vertex_areas(vertices, faces))
 
 
-def robust_laplacian(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csr_matrix, sp.dia_matrix]:
+def robust_laplacian(
+    vertices: np.ndarray, faces: np.ndarray
+) -> tuple[sp.csr_matrix, sp.dia_matrix]:
     """Intrinsic-Delaunay ("robust") Laplacian and mass (``robust-laplacian`` package).
 
     Use it for meshes with obtuse or sliver triangles, where cotangent weights go negative.

@@ -54,7 +54,10 @@ def pinv_mass(evecs: np.ndarray, mass: np.ndarray) -> np.ndarray:
 
 
 def pinv_lstsq(evecs_sub: np.ndarray) -> np.ndarray:
-    """Least-squares pseudo-inverse of a subsampled basis ``(n_samples, k)`` -> ``(k, n_samples)``."""
+    """Least-squares pseudo-inverse of a subsampled basis.
+
+    ``(n_samples, k)`` -> ``(k, n_samples)``.
+    """
     return np.linalg.pinv(evecs_sub)
 
 

@@ -121,9 +121,7 @@ def validate_arrays(vertices, faces, where: str = "mesh") -> tuple[np.ndarray, n
     if faces.size == 0:
         raise MeshError(f"{where}: mesh has no faces")
     if faces.ndim != 2 or faces.shape[1] != 3:
-        raise MeshError(
-            f"{where}: faces must be triangles with shape (m, 3), got {faces.shape}"
-        )
+        raise MeshError(f"{where}: faces must be triangles with shape (m, 3), got {faces.shape}")
     vertices = vertices.astype(np.float64, copy=False)
     if not np.isfinite(vertices).all():
         bad = np.flatnonzero(~np.isfinite(vertices).all(axis=1))

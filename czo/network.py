@@ -31,6 +31,7 @@ __all__ = [
     "MapNetwork",
     "prepare_shapes",
     "connected_components",
+    "shape_index",
     "run_tasks",
     "iter_tasks",
     "n_cores",
@@ -123,6 +124,18 @@ def prepare_shapes(
 
     results = iter_tasks(one, meshes, executor)
     return list(progress(results) if progress is not None else results)
+
+
+def shape_index(names: Sequence[str], shape: int | str) -> int:
+    """Position of a shape given by index or name (IndexError / KeyError otherwise)."""
+    if isinstance(shape, (int, np.integer)):
+        if not 0 <= int(shape) < len(names):
+            raise IndexError(f"shape index {shape} out of range (n = {len(names)})")
+        return int(shape)
+    try:
+        return list(names).index(shape)
+    except ValueError:
+        raise KeyError(f"unknown shape {shape!r}") from None
 
 
 def connected_components(n: int, edges: Iterable[tuple[int, int]]) -> np.ndarray:

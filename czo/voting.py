@@ -108,9 +108,7 @@ def voting_weights(
     )
     # linprog wants A_ub x <= b_ub, so the cycle constraints are negated.
     A = sp.csr_matrix((-np.ones(len(cols)), (rows, cols)), shape=(len(cycles), len(edges)))
-    res = linprog(
-        np.ones(len(edges)), A_ub=A, b_ub=-costs, bounds=(0, None), method="highs"
-    )
+    res = linprog(np.ones(len(edges)), A_ub=A, b_ub=-costs, bounds=(0, None), method="highs")
     if res.status != 0:
         raise RuntimeError(f"consistency voting LP failed: {res.message}")
     x = res.x

@@ -114,9 +114,7 @@ def zoomout(
                 )
                 target_rows = phi_j_samples[sub]
     k = ks[-1]
-    dense = nearest_neighbors(
-        basis_i.evecs[:, :k], basis_j.evecs[:, :k] @ fmap_ji.T, n_jobs=n_jobs
-    )
+    dense = nearest_neighbors(basis_i.evecs[:, :k], basis_j.evecs[:, :k] @ fmap_ji.T, n_jobs=n_jobs)
     return ZoomOutResult(dense, fmap_ji, time.perf_counter() - t0)
 
 

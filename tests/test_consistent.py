@@ -64,9 +64,19 @@ def test_beats_pairwise_zoomout_on_the_wrong_edges(collection, refined):
     coll, shapes = collection
     maps, bad, results = refined
     zo = [
-        mean_error(coll, i, j, zoomout(maps[(i, j)], shapes[i].basis, shapes[j].basis,
-                                       samples_i=shapes[i].samples, samples_j=shapes[j].samples,
-                                       **SCHEDULE).p2p_ij)
+        mean_error(
+            coll,
+            i,
+            j,
+            zoomout(
+                maps[(i, j)],
+                shapes[i].basis,
+                shapes[j].basis,
+                samples_i=shapes[i].samples,
+                samples_j=shapes[j].samples,
+                **SCHEDULE,
+            ).p2p_ij,
+        )
         for i, j in bad
     ]
     czo = [mean_error(coll, *e, results[True].p2p(*e)) for e in bad]
@@ -82,8 +92,11 @@ def test_output_maps_are_cycle_consistent(collection, refined):
         a, b, c = rng.choice(N_SHAPES, 3, replace=False)
         cyc = [res.p2p(a, b), res.p2p(b, c), res.p2p(c, a)]
         err = cycle_error(coll.meshes[a], cyc).mean()
-        init_cyc = [coll.noisy_map(a, b, 0.05, rng), coll.noisy_map(b, c, 0.05, rng),
-                    coll.noisy_map(c, a, 0.05, rng)]
+        init_cyc = [
+            coll.noisy_map(a, b, 0.05, rng),
+            coll.noisy_map(b, c, 0.05, rng),
+            coll.noisy_map(c, a, 0.05, rng),
+        ]
         # Consistent maps compose to (nearly) the identity: far below composed noisy maps.
         assert err < 0.3 * cycle_error(coll.meshes[a], init_cyc).mean()
         assert err < 0.03
@@ -129,10 +142,12 @@ def test_pairwise_czo_beats_zoomout_both_ways(collection):
     p01, p10 = coll.noisy_map(0, 1, 0.06, rng), coll.noisy_map(1, 0, 0.06, rng)
     r01, r10, _ = pairwise_czo(shapes[0], shapes[1], p01, p10, **SCHEDULE)
     s0, s1 = shapes[:2]
-    z01 = zoomout(p01, s0.basis, s1.basis, samples_i=s0.samples, samples_j=s1.samples,
-                  **SCHEDULE).p2p_ij
-    z10 = zoomout(p10, s1.basis, s0.basis, samples_i=s1.samples, samples_j=s0.samples,
-                  **SCHEDULE).p2p_ij
+    z01 = zoomout(
+        p01, s0.basis, s1.basis, samples_i=s0.samples, samples_j=s1.samples, **SCHEDULE
+    ).p2p_ij
+    z10 = zoomout(
+        p10, s1.basis, s0.basis, samples_i=s1.samples, samples_j=s0.samples, **SCHEDULE
+    ).p2p_ij
     # Measured: init 0.040, ZoomOut 0.026, pairwise CZO 0.017 (both directions alike).
     assert mean_error(coll, 0, 1, r01) < 0.8 * mean_error(coll, 0, 1, z01)
     assert mean_error(coll, 1, 0, r10) < 0.8 * mean_error(coll, 1, 0, z10)

@@ -24,8 +24,15 @@ def test_recovers_the_map_between_two_triangulations_of_one_surface(pair):
     edge = np.sqrt(2.0 / coll.meshes[1].n_vertices)  # typical edge length at unit area
     init = coll.noisy_map(0, 1, 0.08, np.random.default_rng(0))
     res = zoomout(
-        init, b0, b1, k_init=10, k_final=60, step=5, n_samples=800,
-        vertices_i=coll.meshes[0].vertices, vertices_j=coll.meshes[1].vertices,
+        init,
+        b0,
+        b1,
+        k_init=10,
+        k_final=60,
+        step=5,
+        n_samples=800,
+        vertices_i=coll.meshes[0].vertices,
+        vertices_j=coll.meshes[1].vertices,
     )
     e0, e1 = mean_error(coll, 0, 1, init), mean_error(coll, 0, 1, res.p2p_ij)
     assert e1 < 0.25 * e0

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..consistent import sample_pinv
 from ..maps import p2p_from_fmap
-from ..network import MapNetwork, NetworkError, Shape, run_tasks
+from ..network import MapNetwork, NetworkError, Shape, run_tasks, shape_index
 
 __all__ = ["EdgeMapsResult", "check_inputs", "encode_edges", "edge_maps_from_fmaps"]
 
@@ -43,14 +43,7 @@ class EdgeMapsResult:
 
     def index(self, shape: int | str) -> int:
         """Position of a shape given by index or name."""
-        if isinstance(shape, (int, np.integer)):
-            if not 0 <= int(shape) < len(self.names):
-                raise IndexError(f"shape index {shape} out of range (n = {len(self.names)})")
-            return int(shape)
-        try:
-            return self.names.index(shape)
-        except ValueError:
-            raise KeyError(f"unknown shape {shape!r}") from None
+        return shape_index(self.names, shape)
 
     @property
     def edges(self) -> list[tuple[int, int]]:
