@@ -108,9 +108,18 @@ def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | 
         )
         lms = [x[lines] for x in ids]
         return init_network(meshes, bases, ie, method="landmarks", landmarks=lms), lines
-    raise ValueError(
-        f"unknown --init {config.init!r}: use one of {ds.init_map_sets}, 'auto' or 'landmarks:L'"
-    )
+    raise AssertionError("unreachable: init validated by _check_init")
+
+
+def _check_init(ds: Dataset, init: str) -> None:
+    ok = init in ds.init_map_sets or init == "auto"
+    if init.startswith("landmarks:"):
+        ok = init.split(":", 1)[1].isdigit() and ds.gt_kind is not None
+    if not ok:
+        raise ValueError(
+            f"unknown --init {init!r}: use one of {ds.init_map_sets}, 'auto' or 'landmarks:L'"
+            " (landmarks need ground truth)"
+        )
 
 
 def _gt_subset(n_points: int, max_points: int | None, exclude, seed: int) -> np.ndarray:
@@ -185,6 +194,7 @@ def run_benchmark(
 
     say = progress or (lambda msg: None)
     ds = load_dataset(dataset_dir)
+    _check_init(ds, config.init)
     colls = config.collections or list(ds.collections)
     unknown = [c for c in colls if c not in ds.collections]
     if unknown:

@@ -1,0 +1,70 @@
+"""The side-by-side benchmark on a generated dataset folder with initial maps."""
+
+import json
+
+import numpy as np
+import pytest
+
+from czo.benchmark import BenchmarkConfig, run_benchmark, write_report
+from czo.datasets.synthetic import make_collection, write_collection
+from czo.mapio import write_p2p
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bench_ds")
+    coll = make_collection(5, 1500, seed=2)
+    write_collection(coll, root, n_template_points=400)
+    rng = np.random.default_rng(0)
+    (root / "init").mkdir()
+    for i in range(5):
+        for j in range(5):
+            if i != j and (j - i) % 5 in (1, 2):
+                # One edge badly wrong; the others noisy.
+                m = (
+                    coll.rotated_map(i, j, 1.2)
+                    if (i, j) == (0, 1)
+                    else coll.noisy_map(i, j, 0.05, rng)
+                )
+                write_p2p(root / "init" / f"{coll.names[i]}_{coll.names[j]}.map", m, base=0)
+    text = (root / "dataset.toml").read_text()
+    text += '\n[init_maps.noisy]\nfiles = "init/{source}_{target}.map"\nbase = 0\n'
+    (root / "dataset.toml").write_text(text)
+    return root
+
+
+def test_methods_side_by_side(dataset, tmp_path):
+    config = BenchmarkConfig(
+        init="noisy",
+        methods=["zoomout", "czo-iso"],
+        k_init=10,
+        k_final=40,
+        step=10,
+        n_samples=500,
+        max_gt_points=200,
+        n_cycles=5,
+    )
+    report = run_benchmark(dataset, config)
+    (coll,) = report["collections"].values()
+    assert coll["n_edges"] == 10 and coll["n_pairs"] == 10
+    m = coll["methods"]
+    assert m["czo-iso"]["error"] < 0.5 * m["initial"]["error"]
+    assert m["czo-iso"]["error"] < m["zoomout"]["error"]
+    assert m["czo-iso"]["cycle"] < m["zoomout"]["cycle"]
+    assert m["initial"]["symmetric_error"] is None  # no mirrored ground truth here
+    written = write_report(report, tmp_path / "out")
+    data = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert set(data["overall"]) == {"initial", "zoomout", "czo-iso"}
+    assert data["versions"]["czo"]
+    table = (tmp_path / "out" / "results.md").read_text()
+    assert "| czo-iso |" in table and "init `noisy`" in table
+    assert any(p.suffix == ".png" and p.stat().st_size > 5000 for p in written)
+
+
+def test_unknown_init_and_collection(dataset):
+    with pytest.raises(ValueError, match="unknown --init"):
+        run_benchmark(dataset, BenchmarkConfig(init="nope", methods=["zoomout"], k_final=40))
+    with pytest.raises(ValueError, match="unknown collections"):
+        run_benchmark(
+            dataset, BenchmarkConfig(init="noisy", methods=["zoomout"], collections=["x"])
+        )
