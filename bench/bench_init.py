@@ -15,8 +15,9 @@ mean geodesic distance on ``B`` between ``T_AB(gt_A[k])`` and ``gt_B[k]``, divid
 ``sqrt(area(B))`` (:func:`czo.metrics.geodesic_error`), and the symmetry-aware variant that
 takes, per pair, the lower of the means against the direct and the mirrored
 (``.sym.vts``) ground truth (:func:`czo.metrics.symmetric_geodesic_error`).  Runtimes are
-wall-clock seconds per pair from the meshes' bases (descriptors of both shapes included);
-``features_s`` is the per-shape part that a network computes only once per shape.
+wall-clock seconds per pair from the meshes' bases (descriptors of both shapes included),
+with BLAS on ``--blas-threads`` threads (default 1); ``features_s`` is the per-shape part
+that a network computes only once per shape.
 
 Usage::
 
@@ -38,6 +39,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from czo.datasets.described import load_dataset
 from czo.geodesic import GeodesicSolver
@@ -171,7 +173,12 @@ def markdown(result: dict) -> str:
             f"{cell(f'{m}_init_s', '.2f')} | {cell(f'{m}_zoomout_s', '.2f')} |"
         )
     f = s["features_s_per_shape"]
-    rows += ["", f"Per-shape features (WKS + orientation operators): {f['mean']:.2f} s mean.", ""]
+    rows += [
+        "",
+        f"Per-shape features (WKS + operators): {f['mean']:.2f} s mean; "
+        f"BLAS threads: {result.get('blas_threads', 'default')}.",
+        "",
+    ]
     return "\n".join(rows)
 
 
@@ -182,8 +189,16 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--n-pairs", type=int, default=0, help="first N test pairs (0: all)")
     parser.add_argument("--landmark-shape", default="tr_reg_000")
+    parser.add_argument(
+        "--blas-threads",
+        type=int,
+        default=1,
+        help="BLAS threads (1: timings least disturbed by other jobs on shared cores)",
+    )
     args = parser.parse_args()
-    result = run(args)
+    with threadpool_limits(args.blas_threads):
+        result = run(args)
+    result["blas_threads"] = args.blas_threads
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_init.json").write_text(json.dumps(result, indent=1), encoding="utf-8")
     (args.out / "bench_init.md").write_text(markdown(result), encoding="utf-8")

@@ -371,27 +371,21 @@ def format_table(report: dict) -> str:
             + ("–" if m == "initial" else f"{r['seconds_per_edge']:.3f}")
             + " |"
         )
-    lines += ["", "Per collection (error × 10⁻³):", ""]
-    methods = (
-        list(next(iter(report["collections"].values()))["methods"]) if report["collections"] else []
-    )
+    lines += ["", "Per collection: error / bijectivity / 3-cycle (× 10⁻³):", ""]
+    colls = report["collections"]
+    methods = list(next(iter(colls.values()))["methods"]) if colls else []
     lines.append("| collection | shapes | edges | pairs | " + " | ".join(methods) + " |")
     lines.append("|---" * (4 + len(methods)) + "|")
-    for c, data in report["collections"].items():
-        vals = []
-        for m in methods:
-            s = data["methods"][m]
-            vals.append(cell(s["error"] if s["error"] is not None else s["bijectivity"]))
+    for c, data in colls.items():
+        vals = [
+            " / ".join(cell(data["methods"][m][key]) for key in ("error", "bijectivity", "cycle"))
+            for m in methods
+        ]
         lines.append(
             f"| {c} | {data['n_shapes']} | {data['n_edges']} | {data['n_pairs']} | "
             + " | ".join(vals)
             + " |"
         )
-    if report["collections"] and all(
-        d["methods"][methods[0]]["error"] is None for d in report["collections"].values()
-    ):
-        lines.append("")
-        lines.append("(no ground truth: the per-collection numbers are bijectivity)")
     return "\n".join(lines) + "\n"
 
 
@@ -455,3 +449,59 @@ def write_report(report: dict, out_dir: str | Path) -> list[Path]:
 
 def parse_methods(text: str) -> list[str]:
     return [m.strip() for m in text.split(",") if m.strip()]
+
+
+def add_bench_arguments(p) -> None:
+    """Options of ``czo bench`` (registered by :mod:`czo.cli`)."""
+    p.add_argument("dataset", help="folder with a dataset.toml (docs/datasets.md)")
+    p.add_argument(
+        "--init",
+        required=True,
+        help="an [init_maps.NAME] set of the dataset, 'auto' or 'landmarks:L'",
+    )
+    p.add_argument(
+        "--methods",
+        default="zoomout,czo,czo-iso",
+        help="comma-separated: zoomout,icp,czo,czo-iso,fn,icsm,fn+zoomout,icsm+zoomout",
+    )
+    p.add_argument(
+        "--collection",
+        action="append",
+        default=None,
+        help="restrict to this collection (repeatable)",
+    )
+    p.add_argument("--k", default="20:100:5", help="k_init:k_final:step (default 20:100:5)")
+    p.add_argument("--samples", type=int, default=1000)
+    p.add_argument(
+        "--gt-points",
+        type=int,
+        default=1000,
+        help="ground-truth points evaluated per pair (0: all)",
+    )
+    p.add_argument("--out", required=True, help="folder for results.json, results.md, curves")
+
+
+def bench_from_args(args, say: Callable[[str], None]) -> Path:
+    """Run ``czo bench`` from parsed arguments; return the output folder."""
+    try:
+        k_init, k_final, step = (int(x) for x in args.k.split(":"))
+    except ValueError:
+        raise ValueError(f"--k must be k_init:k_final:step, got {args.k!r}") from None
+    config = BenchmarkConfig(
+        init=args.init,
+        methods=[m.strip() for m in args.methods.split(",") if m.strip()],
+        collections=args.collection,
+        k_init=k_init,
+        k_final=k_final,
+        step=step,
+        n_samples=args.samples,
+        max_gt_points=args.gt_points or None,
+    )
+    from .methods import make_method
+
+    for m in config.methods:  # fail on a typo before any work
+        make_method(m)
+    report = run_benchmark(args.dataset, config, progress=say)
+    write_report(report, args.out)
+    say(format_table(report))
+    return Path(args.out)

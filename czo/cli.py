@@ -9,7 +9,9 @@ Subcommands (``czo COMMAND --help`` for each; ``docs/cli.md`` for the whole stor
 * ``czo show RESULT A B --png FILE`` -- colour-transfer picture; ``--curves --gt DIR`` for
   error curves against a dataset's ground truth;
 * ``czo add RESULT NEW_MESH --maps ...`` -- add a shape through the limit shape
-  (:mod:`czo.extend`).
+  (:mod:`czo.extend`);
+* ``czo bench DATASET_DIR --init SET --out DIR`` -- methods side by side
+  (:mod:`czo.benchmark`).
 
 Map files follow ``docs/conventions.md``: ``{source}_{target}.map`` (or ``.npy``) is a
 point-wise map ``source -> target``, one line per source vertex giving its target vertex.
@@ -26,6 +28,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -33,19 +36,21 @@ from tqdm import tqdm
 
 from . import __version__
 from .baselines import EdgeMapsResult
+from .benchmark import add_bench_arguments, bench_from_args
 from .consistent import CZOResult
 from .datasets.described import _parse_edge_path, load_dataset
 from .extend import extend_result
+from .geodesic import GeodesicSolver
 from .initialization import DEFAULT_K, init_network
 from .mapio import read_landmarks, read_p2p, write_p2p
 from .mesh import MESH_SUFFIXES, Mesh, load_mesh, mesh_hash
 from .methods import METHODS, make_method
 from .metrics import bijectivity_error, cumulative_curve, cycle_error, geodesic_error
 from .network import MapNetwork, NetworkError, Shape, prepare_shapes
-from .plot import plot_error_curves, render_color_transfer
 from .results import ResultMeta, file_sha256, read_result, save_result
 from .topology import complete_graph, edges_from_list, knn_graph
 from .voting import three_cycles
+from .zoomout import dimension_schedule
 
 __all__ = [
     "main",
@@ -56,11 +61,13 @@ __all__ = [
     "parse_schedule",
     "refine",
     "network_quality",
+    "CachedMaps",
 ]
 
 SYNC_METHODS = ("czo-iso", "czo", "zoomout")
 MAP_SUFFIXES = (".map", ".npy")
 _MAX_CYCLES = 20  # 3-cycles evaluated by the summary
+_GEODESIC_CACHE = 256 * 2**20  # bytes of distance fields kept per target in show --curves
 
 
 class CLIError(ValueError):
@@ -74,7 +81,9 @@ def progress_bar(desc: str, total: int, quiet: bool) -> Callable[[Iterable], Ite
     """A ``progress(iterable)`` wrapper drawing a tqdm bar on stderr (nothing if ``quiet``)."""
 
     def wrap(items: Iterable) -> Iterable:
-        return tqdm(items, total=total, desc=desc, file=sys.stderr, disable=quiet, leave=False)
+        # disable=None: no bar when stderr is not a terminal (logs, pipes, tests).
+        disable = True if quiet else None
+        return tqdm(items, total=total, desc=desc, file=sys.stderr, disable=disable, leave=False)
 
     return wrap
 
@@ -269,13 +278,17 @@ def refine(
     k_init, k_final, step = schedule
     params = {"k_init": k_init, "k_final": k_final, "step": step, "executor": executor}
     if "progress" in METHODS[method].accepted():
-        n_dims = len(range(k_init, k_final + 1, step)) + ((k_final - k_init) % step > 0)
+        n_dims = len(dimension_schedule(k_init, k_final, step))
         params["progress"] = progress_bar(method, n_dims, quiet)
     return make_method(method, **params).fit(shapes, network)
 
 
-class _Maps:
-    """Dense maps of a result by pair, computed once (a CZO map costs one NN search)."""
+class CachedMaps:
+    """``maps(i, j)``: the dense map ``S_i -> S_j`` of a result, computed once per pair.
+
+    A CZO map costs a nearest-neighbour search over the embeddings, so the summary, the
+    metrics and the exports share one cache.
+    """
 
     def __init__(self, result: CZOResult | EdgeMapsResult, n_jobs: int | None = None) -> None:
         self.result, self.n_jobs, self.cache = result, n_jobs, {}
@@ -335,14 +348,6 @@ def _fmt(x: float) -> str:
 # ---- commands ---------------------------------------------------------------------------
 
 
-def _executor(jobs: int | None) -> ThreadPoolExecutor | None:
-    if jobs is None:
-        return None
-    if jobs < 1:
-        raise CLIError(f"--jobs must be >= 1, got {jobs}")
-    return ThreadPoolExecutor(jobs)
-
-
 def _check_out(path: Path) -> None:
     if not path.parent.is_dir():
         raise CLIError(f"output folder does not exist: {path.parent}")
@@ -351,8 +356,7 @@ def _check_out(path: Path) -> None:
 
 
 def cmd_sync(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    _check_out(out)
+    _check_out(Path(args.out))
     schedule = parse_schedule(args.k)
     if args.method not in SYNC_METHODS:
         raise CLIError(f"unknown method {args.method!r}; use one of {', '.join(SYNC_METHODS)}")
@@ -364,8 +368,19 @@ def cmd_sync(args: argparse.Namespace) -> int:
         )
     if args.samples < 1:
         raise CLIError(f"--samples must be >= 1, got {args.samples}")
+    if args.jobs is not None and args.jobs < 1:
+        raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
+    with ThreadPoolExecutor(args.jobs) if args.jobs else nullcontext() as executor:
+        return _sync(args, schedule, executor)
+
+
+def _sync(
+    args: argparse.Namespace,
+    schedule: tuple[int, int, int],
+    executor: ThreadPoolExecutor | None,
+) -> int:
+    out = Path(args.out)
     init = "maps" if args.maps else "landmarks" if args.landmarks else "auto"
-    executor = _executor(args.jobs)
     times: dict[str, float] = {}
 
     t0 = time.perf_counter()
@@ -377,7 +392,7 @@ def cmd_sync(args: argparse.Namespace) -> int:
     nv = [m.n_vertices for m in meshes]
     times["load"] = time.perf_counter() - t0
 
-    # Read map files before the bases, so a bad file fails fast.
+    # Input files and the network are checked before the bases, so bad input fails fast.
     t0 = time.perf_counter()
     maps = read_map_folder(args.maps, names, nv, args.map_base) if init == "maps" else None
     landmarks = (
@@ -385,7 +400,9 @@ def cmd_sync(args: argparse.Namespace) -> int:
         if init == "landmarks"
         else None
     )
-    times["read maps"] = time.perf_counter() - t0
+    network = MapNetwork.from_shapes(meshes, maps) if maps is not None else None
+    if init != "auto":
+        times["read"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     k_basis = schedule[1] if init == "maps" else max(schedule[1], DEFAULT_K)
@@ -400,7 +417,7 @@ def cmd_sync(args: argparse.Namespace) -> int:
     )
     times["bases"] = time.perf_counter() - t0
 
-    if maps is None:
+    if network is None:
         t0 = time.perf_counter()
         edges = parse_topology(args.topology or "complete", names, [s.basis for s in shapes])
         maps = init_network(
@@ -412,7 +429,7 @@ def cmd_sync(args: argparse.Namespace) -> int:
             n_jobs=args.jobs,
         )
         times["init"] = time.perf_counter() - t0
-    network = MapNetwork.from_shapes(shapes, maps)
+        network = MapNetwork.from_shapes(shapes, maps)
 
     t0 = time.perf_counter()
     result = refine(args.method, shapes, network, schedule, executor=executor, quiet=args.quiet)
@@ -439,7 +456,7 @@ def cmd_sync(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     before = network_quality(meshes, network.edges, lambda i, j: network.maps[(i, j)])
-    after = network_quality(meshes, network.edges, _Maps(result, args.jobs))
+    after = network_quality(meshes, network.edges, CachedMaps(result, args.jobs))
     times["metrics"] = time.perf_counter() - t0
 
     n_v = np.array(nv)
@@ -479,7 +496,7 @@ def _shape_index(names: Sequence[str], name: str) -> int:
 
 def _map_of(result: CZOResult | EdgeMapsResult, i: int, j: int) -> np.ndarray:
     try:
-        return _Maps(result)(i, j)
+        return result.p2p(i, j)
     except KeyError:
         raise CLIError(
             f"the result has no map {result.names[i]} -> {result.names[j]}: per-edge results "
@@ -565,6 +582,8 @@ def cmd_show(args: argparse.Namespace) -> int:
         return _show_curves(result, meta, args.gt, png)
     if args.a is None or args.b is None:
         raise CLIError("show needs two shape names A B (or --curves --gt DATASET_DIR)")
+    from .plot import render_color_transfer  # matplotlib: imported only when drawing
+
     i, j = _shape_index(meta.names, args.a), _shape_index(meta.names, args.b)
     source = load_result_mesh(meta, i, args.mesh_dir)
     target = load_result_mesh(meta, j, args.mesh_dir)
@@ -578,6 +597,8 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def _show_curves(result, meta: ResultMeta, gt_dir: str, png: Path) -> int:
+    from .plot import plot_error_curves
+
     ds = load_dataset(gt_dir)
     if ds.gt_kind is None:
         raise CLIError(f"{gt_dir}: the dataset has no [ground_truth]")
@@ -602,11 +623,15 @@ def _show_curves(result, meta: ResultMeta, gt_dir: str, png: Path) -> int:
         if mesh_hash(mesh.vertices, mesh.faces) != meta.mesh_hashes[index[n]]:
             raise CLIError(f"{ds.mesh_path(n)}: mesh of shape {n!r} differs from the result's")
         meshes[n] = mesh
-    maps = _Maps(result)
     errors = []
-    for a, b in pairs:
-        ids_a, ids_b = ds.gt_correspondence(a, b)
-        errors.append(geodesic_error(meshes[b], maps(index[a], index[b]), ids_a, ids_b))
+    # Pairs grouped by target: one solver per target keeps the distance fields from its
+    # ground-truth points, which every pair into that target reuses.
+    for b in sorted({b for _, b in pairs}):
+        solver = GeodesicSolver(meshes[b], cache_bytes=_GEODESIC_CACHE)
+        for a in [a for a, t in pairs if t == b]:
+            ids_a, ids_b = ds.gt_correspondence(a, b)
+            p2p = _map_of(result, index[a], index[b])
+            errors.append(geodesic_error(meshes[b], p2p, ids_a, ids_b, solver))
     err = np.concatenate(errors)
     label = meta.method or "result"
     plot_error_curves(
@@ -670,11 +695,13 @@ def cmd_add(args: argparse.Namespace) -> int:
     out_maps, in_maps = _add_maps(Path(args.maps), meta.names, new, meta.n_vertices, args.map_base)
     info = meta.info
     k_final = result.cclb[0].shape[0]
-    k_init, _, step = (
+    k_init, k_last, step = (
         parse_schedule(args.k)
         if args.k
         else (int(info.get("k_init", 20)), k_final, int(info.get("step", 5)))
     )
+    if k_last != k_final:
+        raise CLIError(f"--k must end at the collection's dimension {k_final}, got {args.k!r}")
     n_samples = int(info.get("samples", 1000))
     (shape,) = prepare_shapes(
         [new],
@@ -688,7 +715,7 @@ def cmd_add(args: argparse.Namespace) -> int:
         shape,
         out_maps,
         in_maps,
-        k_init=min(k_init, k_final),
+        k_init=min(k_init, k_final),  # a collection synced at one k has k_init = K
         step=step,
         latent_fraction=float(result.params.get("latent_fraction", 0.9)),
         n_samples=n_samples,
@@ -697,16 +724,16 @@ def cmd_add(args: argparse.Namespace) -> int:
     t = len(meta.names)
     new_edges = [(t, j) for j in out_maps] + [(i, t) for i in in_maps]
     new_meta = meta.appended(new, new_path, new_edges)
-    new_meta.info.setdefault("added", []).append(
-        {"shape": new.name, "maps": str(Path(args.maps).resolve()), "map_base": args.map_base}
-    )
+    added = {"shape": new.name, "maps": str(Path(args.maps).resolve()), "map_base": args.map_base}
+    new_meta.info["added"] = [*info.get("added", []), added]
     save_result(extended, out, new_meta)
     linked = sorted({meta.names[j] for j in [*out_maps, *in_maps]})
+    n_maps = len(out_maps) + len(in_maps)
     print(
         f"czo add: {new.name} ({new.n_vertices} vertices) joined {t} shapes through the limit "
-        f"shape, from {len(out_maps) + len(in_maps)} maps with {', '.join(linked)}"
+        f"shape, from {n_maps} map{'s' if n_maps > 1 else ''} with {', '.join(linked)}"
     )
-    maps = _Maps(extended)
+    maps = CachedMaps(extended)
     linked_ids = sorted({*out_maps, *in_maps})
     bij_after = [bijectivity_error(new, maps(t, j), maps(j, t)).mean() for j in linked_ids]
     both = [j for j in linked_ids if j in out_maps and j in in_maps]
@@ -717,6 +744,11 @@ def cmd_add(args: argparse.Namespace) -> int:
         f"output {_fmt(float(np.mean(bij_after)))}"
     )
     print(f"time {time.perf_counter() - t_start:.1f} s; wrote {out}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    bench_from_args(args, say=lambda text: print(text, flush=True))
     return 0
 
 
@@ -732,6 +764,7 @@ examples:
   czo show result.npz cat0 cat1 --png cat0_cat1.png --texture checker
   czo show result.npz --curves --gt my_dataset/ --png curves.png
   czo add result.npz new/cat11.off --maps new_maps/ --map-base 0 --out result2.npz
+  czo bench my_dataset/ --init WKSini_direct --methods zoomout,czo-iso --out bench_out/
 
 Map files: {source}_{target}.map, one line per vertex of the source giving its image on the
 target (0- or 1-based, say which with --map-base), or a .npy integer array.
@@ -739,18 +772,14 @@ See docs/cli.md for every option and docs/results.md for the result file format.
 """
 
 
-class _Formatter(argparse.RawDescriptionHelpFormatter):
-    pass
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The ``czo`` argument parser (subcommands sync, export, show, add)."""
     parser = argparse.ArgumentParser(
         prog="czo",
-        description="Dense, cycle-consistent correspondences across a collection of 3-D "
+        description="Dense, cycle-consistent correspondences across a collection of 3-D\n"
         "triangle meshes (Consistent ZoomOut, Huang et al. SGP 2020).",
         epilog=_EXAMPLES,
-        formatter_class=_Formatter,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"czo {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -758,11 +787,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "sync",
         help="synchronise every mesh of a folder and write a result file",
-        description="Load every OFF/OBJ/PLY mesh of MESH_DIR (sorted, area-normalised), build "
+        description="Load every OFF/OBJ/PLY mesh of MESH_DIR (sorted, area-normalised), build\n"
         "the initial map network, refine it and write RESULT.",
-        formatter_class=_Formatter,
-        epilog="Initial maps: --maps DIR (files {source}_{target}.map|.npy), --landmarks DIR "
-        "(one {name}.vts per shape, line l = landmark l) or --auto (WKS, the default).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="initial maps: --maps DIR (files {source}_{target}.map|.npy: one line per source\n"
+        "vertex, its image on the target), --landmarks DIR (one {name}.vts per shape, line l =\n"
+        "landmark l) or --auto (WKS descriptors, the default).",
     )
     p.add_argument("mesh_dir", metavar="MESH_DIR", help="folder of OFF/OBJ/PLY meshes")
     p.add_argument("--out", "-o", required=True, metavar="RESULT", help="result file (.npz)")
@@ -799,7 +829,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Write the dense map A -> B: line p is the vertex of B that vertex p of A "
         "maps to. Without --out the text goes to stdout.",
     )
-    p.add_argument("result", metavar="RESULT")
+    p.add_argument("result", metavar="RESULT", help="result file written by czo sync")
     p.add_argument("a", metavar="A", nargs="?", help="source shape name")
     p.add_argument("b", metavar="B", nargs="?", help="target shape name")
     p.add_argument("--all", action="store_true", help="every ordered pair, as DIR/{A}_{B}.map")
@@ -815,7 +845,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Render A (coloured) beside B coloured through the map, or with --curves "
         "the cumulative geodesic error curve against a dataset's ground truth.",
     )
-    p.add_argument("result", metavar="RESULT")
+    p.add_argument("result", metavar="RESULT", help="result file written by czo sync")
     p.add_argument("a", metavar="A", nargs="?", help="source shape (coloured)")
     p.add_argument("b", metavar="B", nargs="?", help="target shape")
     p.add_argument("--png", required=True, metavar="FILE", help="output picture")
@@ -831,8 +861,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Match NEW_MESH to the limit shape of RESULT from maps between it and "
         "some shapes of the collection, and write the result with it appended.",
     )
-    p.add_argument("result", metavar="RESULT")
-    p.add_argument("mesh", metavar="NEW_MESH")
+    p.add_argument("result", metavar="RESULT", help="result file written by czo sync")
+    p.add_argument("mesh", metavar="NEW_MESH", help="OFF/OBJ/PLY file; shape name = file stem")
     p.add_argument(
         "--maps",
         required=True,
@@ -841,10 +871,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--map-base", type=int, choices=(0, 1), default=0, help="map index base (0)")
     p.add_argument("--out", "-o", metavar="RESULT2", help="output result (default: RESULT)")
-    p.add_argument("--k", metavar="K0:K1:STEP", help="schedule (default: the result's)")
+    p.add_argument(
+        "--k", metavar="K0:K:STEP", help="schedule ending at the result's K (default: its own)"
+    )
     p.add_argument("--cache", metavar="DIR", help="eigenbasis cache")
     p.set_defaults(func=cmd_add)
+
+    p = sub.add_parser(
+        "bench",
+        help="compare refinement methods on a dataset with ground truth",
+        description="Run methods side by side on a dataset folder (dataset.toml) and write\n"
+        "results.json, results.md and error curves (czo.benchmark).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_bench_arguments(p)
+    p.set_defaults(func=cmd_bench)
     return parser
+
+
+def _close_bars() -> None:
+    # A bar left open by the failed step would share its line with the error message.
+    for bar in list(getattr(tqdm, "_instances", ())):
+        bar.close()
 
 
 def _warn_line(message, category, filename, lineno, file=None, line=None) -> None:
@@ -864,15 +912,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     args.argv = argv
     with warnings.catch_warnings():
-        warnings.simplefilter("always")
         warnings.showwarning = _warn_line
         try:
             return args.func(args)
         except (ValueError, OSError) as exc:
             # ValueError covers MeshError, MapError, NetworkError, ResultError, DatasetError.
+            _close_bars()
             print(f"czo: error: {exc}", file=sys.stderr)
             return 1
         except KeyboardInterrupt:
+            _close_bars()
             print("czo: interrupted", file=sys.stderr)
             return 130
 

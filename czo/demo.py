@@ -17,6 +17,7 @@ About a minute on two cores.
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -24,7 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import find_meshes, load_meshes, network_quality, progress_bar, read_map_folder, refine
+from .cli import (
+    CachedMaps,
+    find_meshes,
+    load_meshes,
+    network_quality,
+    progress_bar,
+    read_map_folder,
+    refine,
+)
 from .datasets.described import load_dataset
 from .datasets.synthetic import SyntheticCollection, make_collection, write_collection
 from .geodesic import GeodesicSolver
@@ -36,7 +45,7 @@ from .results import ResultMeta, save_result
 
 __all__ = ["demo_network", "run_demo", "main"]
 
-SCHEDULE = (20, 100, 5)
+SCHEDULE = (10, 100, 5)  # k_init 10: on this collection 20 let the bad edges pull CZO off
 N_SAMPLES = 1000
 
 
@@ -83,15 +92,21 @@ def run_demo(
     seed: int = 0,
     quiet: bool = False,
 ) -> dict[str, dict[str, float]]:
-    """Run the demo into folder ``out``; returns ``{row: {"error", "bad", "bijectivity"}}``."""
+    """Run the demo into folder ``out``; returns ``{row: {"error", "bad", "bijectivity"}}``.
+
+    ``quiet`` hides the progress bars; the table and the file list are always printed.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
-
-    say(f"generating {n_shapes} shapes of about {n_vertices} vertices ...")
+    print(f"generating {n_shapes} shapes of about {n_vertices} vertices ...")
+    data = out / "data"
+    if data.exists():
+        if not (data / "dataset.toml").is_file():
+            raise FileExistsError(f"{data} exists and is not a demo dataset; choose another --out")
+        shutil.rmtree(data)  # a previous demo's: start afresh so that no stale file is read
     coll = make_collection(n_shapes, n_vertices, seed=seed)
-    data = write_collection(coll, out / "data")
+    write_collection(coll, data)
     maps, bad = demo_network(coll, seed=seed)
     _write_maps(maps, coll.names, data / "init_maps")
     with open(data / "dataset.toml", "a", encoding="utf-8") as fh:
@@ -107,14 +122,14 @@ def run_demo(
     shapes = prepare_shapes(
         meshes, SCHEDULE[1], n_samples=N_SAMPLES, progress=progress_bar("bases", n_shapes, quiet)
     )
-    say(f"network: {len(network.edges)} directed edges, {len(bad)} of them badly wrong")
+    print(f"network: {len(network.edges)} directed edges, {len(bad)} of them badly wrong")
     outputs = {"initial maps": lambda i, j: network.maps[(i, j)]}
     results = {}
     for label, method in (("ZoomOut", "zoomout"), ("CZO-iso", "czo-iso")):
         t0 = time.perf_counter()
         results[method] = refine(method, shapes, network, SCHEDULE, quiet=quiet)
-        say(f"{label}: {time.perf_counter() - t0:.1f} s")
-        outputs[label] = results[method].p2p
+        print(f"{label}: {time.perf_counter() - t0:.1f} s")
+        outputs[label] = CachedMaps(results[method])
 
     ds = load_dataset(data)
     solvers = {j: GeodesicSolver(meshes[j], cache_bytes=64 * 2**20) for j in range(n_shapes)}
@@ -164,18 +179,22 @@ def run_demo(
         ],
     )
 
-    say("")
-    say(f"mean geodesic error vs ground truth ({len(network.edges)} edges, unit-area shapes):")
-    say(f"{'':14s}{'all edges':>11s}{'bad edges':>11s}{'bijectivity':>13s}")
+    print("")
+    print(f"on the {len(network.edges)} edges, unit-area shapes:")
+    print(f"{'':14s}{'mean geodesic error vs truth':^24s}{'bijectivity':>13s}")
+    print(f"{'':14s}{'all edges':>11s}{'bad edges':>11s}{'(Euclidean)':>15s}")
     for label, row in table.items():
-        say(f"{label:14s}{row['error']:11.4f}{row['bad']:11.4f}{row['bijectivity']:13.4f}")
-    say("")
-    say(f"wrote {data}  (meshes, ground truth, initial maps, dataset.toml)")
-    say(f"wrote {result_path}  (CZO-iso result: czo export / show / add)")
-    say(f"wrote {png}  ({names[i]} -> {names[j]}, a badly initialised edge)")
-    say(f"total {time.perf_counter() - t_start:.0f} s.  Same with the command line:")
-    say(f"  czo sync {data / 'meshes'} --maps {data / 'init_maps'} --map-base 0 --out r.npz")
-    say(f"  czo show r.npz --curves --gt {data} --png curves.png")
+        print(f"{label:14s}{row['error']:11.4f}{row['bad']:11.4f}{row['bijectivity']:15.4f}")
+    print("")
+    print(f"wrote {data}  (meshes, ground truth, initial maps, dataset.toml)")
+    print(f"wrote {result_path}  (CZO-iso result: czo export / show / add)")
+    print(f"wrote {png}  ({names[i]} -> {names[j]}, a badly initialised edge)")
+    print(f"total {time.perf_counter() - t_start:.0f} s.  Same with the command line:")
+    print(
+        f"  czo sync {data / 'meshes'} --maps {data / 'init_maps'} --map-base 0 "
+        f"--k {SCHEDULE[0]}:{SCHEDULE[1]}:{SCHEDULE[2]} --out r.npz"
+    )
+    print(f"  czo show r.npz --curves --gt {data} --png curves.png")
     return table
 
 
@@ -187,9 +206,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quiet", "-q", action="store_true")
     args = parser.parse_args(argv)
-    run_demo(
-        args.out, n_shapes=args.shapes, n_vertices=args.vertices, seed=args.seed, quiet=args.quiet
-    )
+    try:
+        run_demo(
+            args.out,
+            n_shapes=args.shapes,
+            n_vertices=args.vertices,
+            seed=args.seed,
+            quiet=args.quiet,
+        )
+    except (FileExistsError, ValueError) as exc:
+        print(f"czo.demo: error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

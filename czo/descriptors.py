@@ -5,6 +5,8 @@
 * :func:`landmark_descriptors` -- heat or wave kernel maps ``k(x, l)`` to given landmarks.
 * :func:`gradient_operator`, :func:`orientation_operator`, :func:`orientation_operators` --
   the reduced orientation-aware operator of Ren et al. 2018 (BCICP).
+* :func:`multiplication_operators` -- reduced pointwise products with descriptors
+  (Nogneng & Ovsjanikov 2017), the operators of the descriptor-commutativity term.
 
 All descriptors are computed from a :class:`czo.spectral.Basis` (``evals (k,)``,
 ``evecs (n_vertices, k)``) and are therefore invariant to vertex order and rigid motions.
@@ -49,6 +51,7 @@ __all__ = [
     "gradient_operator",
     "orientation_operator",
     "orientation_operators",
+    "multiplication_operators",
     "wks_energies",
     "hks_times",
 ]
@@ -254,8 +257,9 @@ def orientation_operators(
     Returns
     -------
     ndarray, shape (d, k, k)
-        ``O[f]`` maps basis coefficients of ``g`` to those of ``O_f(g)``; antisymmetric up
-        to discretisation.
+        ``O[f]`` maps basis coefficients of ``g`` to those of ``O_f(g)``.  With the lumped
+        mass it is exactly antisymmetric on a closed mesh: ``n x grad f`` has continuous
+        flux across edges, so the discrete integration by parts has no remainder.
     """
     k = basis.k if k is None else int(k)
     desc = np.asarray(descriptors, dtype=np.float64)
@@ -302,3 +306,32 @@ def orientation_operator(
     ndarray, shape (k, k)
     """
     return orientation_operators(mesh, basis, np.asarray(f)[:, None], k=k)[0]
+
+
+def multiplication_operators(
+    basis: Basis, descriptors: np.ndarray, *, k: int | None = None
+) -> np.ndarray:
+    """Reduced multiplication operators ``D_f = Phi^+ diag(f) Phi`` of several functions.
+
+    A map that preserves ``f`` commutes with multiplication by it: ``C_ij D_i^f = D_j^f C_ij``
+    (Nogneng & Ovsjanikov 2017).  ``D_f`` is symmetric and does not depend on orientation.
+
+    Parameters
+    ----------
+    basis : Laplace--Beltrami basis of the shape.
+    descriptors : ``(n_vertices, d)`` functions ``f``.
+    k : basis size (default all).
+
+    Returns
+    -------
+    ndarray, shape (d, k, k)
+    """
+    k = basis.k if k is None else int(k)
+    desc = np.asarray(descriptors, dtype=np.float64)
+    if desc.ndim != 2 or desc.shape[0] != basis.n_vertices:
+        raise ValueError(f"descriptors {desc.shape} do not match {basis.n_vertices} vertices")
+    phi = basis.evecs[:, :k]
+    weighted = phi * basis.mass[:, None]  # rows of Phi^+ transposed
+    # D[f, r, c] = sum_v mass_v phi_r(v) f(v) phi_c(v): one GEMM over (v) for all (f, c).
+    prod = (desc[:, :, None] * phi[:, None, :]).reshape(basis.n_vertices, -1)
+    return np.ascontiguousarray((weighted.T @ prod).reshape(k, desc.shape[1], k).transpose(1, 0, 2))

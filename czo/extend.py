@@ -21,7 +21,9 @@ Algorithm (:func:`extend_result`), for ``k`` in the schedule ``k_init, ..., K`` 
 The first step at ``k_init`` uses the given maps.  The leading columns ``Psi_j[:, :m_k]``
 stand in for the CCLB at dimension ``k``: the CCLB columns are ordered by ascending
 limit-shape eigenvalue, so the first ``m_k`` of them live almost entirely in the first ``k``
-eigenfunctions of ``S_j``.
+eigenfunctions of ``S_j``: measured, ``||Y_j[:k, :m_k]||^2 / ||Y_j[:, :m_k]||^2`` is at least
+0.968 (mean 0.99) for every shape and ``k`` in 10..80 on the camel collection (``K = 100``),
+at least 0.991 on the generated one.
 
 Measured on the generated collection (8 shapes x 2000 vertices, ``k`` 10 -> 50; new shape
 linked both ways to 3 shapes; mean Euclidean error of the new shape's maps to and from all
@@ -127,7 +129,6 @@ def extend_result(
 
     history = []
     ks = dimension_schedule(k_init, big_k, step)
-    y = np.zeros((big_k, m))
     for t, k in enumerate(ks):
         t0 = time.perf_counter()
         mk = m if k == big_k else min(m, max(1, int(np.floor(latent_fraction * k))))
@@ -143,14 +144,12 @@ def extend_result(
                 back = s_new[nearest_neighbors(emb_j, emb, n_jobs=1)]
                 pairs[j] = [(s_new, fwd), (back, samples[j])]
         history.append(IterationRecord(k, {}, {"extend": time.perf_counter() - t0}))
-    cclb_new = np.zeros((big_k, m))
-    cclb_new[: y.shape[0], : y.shape[1]] = y
     params = dict(result.params)
     params["extended"] = [*params.get("extended", []), new.name]
     return CZOResult(
         names=[*result.names, new.name],
-        embeddings=[*result.embeddings, phi_new[:, :big_k] @ cclb_new],
-        cclb=[*result.cclb, cclb_new],
+        embeddings=[*result.embeddings, phi_new[:, :big_k] @ y],  # y is (K, m) after k = K
+        cclb=[*result.cclb, y],
         history=[*result.history, *history],
         params=params,
     )

@@ -3,8 +3,9 @@
 Three ways to get the noisy initial maps that (Consistent) ZoomOut refines:
 
 * :func:`init_automatic` -- WKS descriptors and an orientation-preserving functional map
-  (descriptor preservation, commutativity with the Laplacian and with the orientation
-  operators of Ren et al. 2018), like the ``WKSini_direct`` maps distributed with TOSCA_r.
+  (descriptor preservation, commutativity with the Laplacian, with the orientation
+  operators of Ren et al. 2018 and with descriptor multiplication), like the
+  ``WKSini_direct`` maps distributed with TOSCA_r.
 * :func:`init_from_landmarks` -- the same with heat/wave kernel maps to a few consistent
   landmarks added (the SHREC'19 ZoomOut setting uses 5).
 * :func:`init_rigid` -- for shapes already roughly aligned in 3-D: rigid ICP, then nearest
@@ -20,46 +21,65 @@ With ``A_i = Phi_i^+ D_i`` the ``(k, d)`` coefficients of ``d`` descriptors on `
 map ``C_ij`` (``(k, k)``, carries functions ``S_i -> S_j``) minimising
 
     ``w_desc / d ||C A_i - A_j||^2 + w_lap ||C L_i - L_j C||^2
-    + w_orient / d_o sum_f ||C O_i^f - O_j^f C||^2``
+    + w_orient / d_o sum_f ||C O_i^f - O_j^f C||^2
+    + w_comm / d_m sum_f ||C M_i^f - M_j^f C||^2``
 
-where, so that the defaults work on any dataset and descriptor count:
+with ``O^f`` the orientation operators of Ren et al. 2018 (``-O_j^f`` for
+orientation-reversing maps, see :mod:`czo.descriptors`) and ``M^f = Phi^+ diag(f) Phi`` the
+multiplication operators of descriptor commutativity (Nogneng & Ovsjanikov 2017), both
+built from every 10th WKS band.  The last term is not in the issue's objective; it is kept
+because it lowered the mean error of :func:`init_automatic` (mean Euclidean distance to the
+ground truth, unit area) from 0.035 to 0.029 on the first 30 FAUST_r test pairs and from
+0.039 to 0.037 on 30 random TOSCA_r test pairs.
+
+So that the defaults work on any dataset and descriptor count:
 
 * every descriptor is scaled to unit ``M``-norm on its own shape (``sum mass f^2 = 1``) and
   the term is averaged over descriptors;
 * ``L = diag(evals) / s`` with ``s`` the larger of the two ``k``-th eigenvalues, so the
   Laplacian penalty ``(lambda_i,c - lambda_j,r)^2 / s^2`` lies in ``[0, 1]``;
-* every orientation operator ``O^f`` is scaled to unit Frobenius norm and the term is
-  averaged over operators.
+* every operator ``O^f``, ``M^f`` is scaled to unit Frobenius norm and each term is averaged
+  over its operators.
 
-For a near-isometry ``C_ij`` is close to orthogonal, so each of the three normalised terms
-is of order one when the map is wrong.
+For a near-isometry ``C_ij`` is close to orthogonal, so each normalised term is of order one
+when the map is wrong.  The default weights were chosen on those pairs, where the mean
+error changes by less than 10 % for ``w_lap`` in ``[0.1, 0.3]``, ``w_orient`` in
+``[0.03, 0.3]`` and ``w_comm`` in ``[0.1, 0.3]``.  Without the orientation (and
+commutativity) terms, 19 of the 30 FAUST_r maps were wrong (error above 0.15; mean 0.19):
+WKS cannot tell left from right.
 
-Without the orientation term the problem separates by rows of ``C`` (``k`` systems of size
-``k``).  With it, the normal equations of ``vec(C)`` (row-major) are
+Solvers
+-------
+Without operator terms the problem separates by rows of ``C`` (``k`` systems of size ``k``).
+With them, writing every operator term as ``sum_f ||C P_f - Q_f C||^2`` (weights folded
+into ``P_f, Q_f``), the normal equations of ``vec(C)`` (row-major) are
 
     ``H = w_desc/d (I (x) A_i A_i^T) + w_lap diag((l_i,c - l_j,r)^2)
-    + w_orient/d_o sum_f [I (x) O_i O_i^T + O_j^T O_j (x) I - O_j (x) O_i - O_j^T (x) O_i^T]``
+    + sum_f [I (x) P_f P_f^T + Q_f^T Q_f (x) I - Q_f (x) P_f - Q_f^T (x) P_f^T]``
 
 (``k^2 x k^2``, 2500 unknowns at ``k = 50``).  Two exact solvers:
 
-* ``"cg"`` (default): conjugate gradients on the matrix form of ``H`` (``O(d_o k^3)`` per
+* ``"cg"`` (default): conjugate gradients on the matrix form of ``H`` (``O(n_ops k^3)`` per
   product), preconditioned by the exact block diagonal of ``H`` (one ``(k, k)`` block per
   row of ``C``), to a relative residual of ``1e-10`` (within ``1e-8`` of the direct solve);
 * ``"cholesky"``: ``H`` formed densely (the Kronecker sums by one GEMM over the stacked
   operators) and factorised, ``O(k^6 / 3)``.
 
-Measured on FAUST_r at ``k = 50`` (2 shared cores): about 80 iterations and 0.06-0.09 s for
-CG against 5-6 s for Cholesky (unpreconditioned CG needs about 1400 iterations), so CG is
-the default; CG falls back to Cholesky if it has not converged after 1000 iterations.
+Measured on a FAUST_r pair at ``k = 50`` with the default 20 operators (one BLAS thread,
+shared cores): 40-60 iterations and 0.09 s for CG against 1.1-1.3 s for Cholesky
+(unpreconditioned CG needs about 1400 iterations), so CG is the default; it falls back to
+Cholesky if it has not converged after 1000 iterations.
 
 Directions
 ----------
 ``C_ij`` gives ``T_ji : S_j -> S_i`` by Eq. (2) (:func:`czo.maps.p2p_from_fmap`).  The map
 ``T_ij`` that the initialisers return comes from solving the reverse problem for ``C_ji``
-(functions ``S_j -> S_i``).  Using ``C_ij^T`` instead (``C_ji ~ C_ij^T`` for
-near-isometries) saves a solve of well under a second but gave worse maps: on the first 30
-FAUST_r test pairs the mean Euclidean error of ``T_ij`` was 0.042 with ``C_ij^T`` against
-0.034 with the reverse solve.
+(functions ``S_j -> S_i``), so that Eq. (2) is used in its own direction.  ``C_ij^T``
+(``C_ji ~ C_ij^T`` for near-isometries) would save that solve (about 0.1 s) and measured
+about the same with the default terms (mean Euclidean error on 30 FAUST_r pairs 0.027
+against 0.029 for the reverse solve, on 30 TOSCA_r pairs 0.037 for both; without the
+commutativity term it was worse, 0.042 against 0.034 on FAUST_r); the reverse solve is kept
+because it does not assume ``C`` orthogonal, which fails for non-isometric pairs.
 """
 
 from __future__ import annotations
@@ -74,7 +94,12 @@ import scipy.linalg as sla
 from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
-from .descriptors import landmark_descriptors, orientation_operators, wks
+from .descriptors import (
+    landmark_descriptors,
+    multiplication_operators,
+    orientation_operators,
+    wks,
+)
 from .maps import p2p_from_fmap, pinv_mass
 from .mesh import Mesh, vertex_areas
 from .spectral import Basis
@@ -91,12 +116,13 @@ __all__ = [
     "rigid_icp",
 ]
 
-# Defaults tuned on FAUST_r and the generated collection (bench/bench_init.py).
+# Defaults chosen on FAUST_r and TOSCA_r test pairs (module docstring).
 DEFAULT_K = 50
 DEFAULT_W_LAP = 1e-1
 DEFAULT_W_ORIENT = 1e-1
 DEFAULT_N_DESCRIPTORS = 100
-DEFAULT_ORIENT_STEP = 10  # one orientation operator per this many WKS bands
+DEFAULT_W_COMM = 1e-1
+DEFAULT_OP_STEP = 10  # one orientation / multiplication operator per this many WKS bands
 # PCG stops at this relative residual (solution within ~1e-8 of the direct solve).
 _CG_RTOL = 1e-10
 _CG_MAX_ITER = 1000
@@ -115,11 +141,15 @@ class ShapeFeatures:
     orient_ops : ndarray, shape (d_o, k, k), or None
         Orientation operators (:func:`czo.descriptors.orientation_operators`), each scaled
         to unit Frobenius norm.
+    mult_ops : ndarray, shape (d_m, k, k), or None
+        Multiplication operators (:func:`czo.descriptors.multiplication_operators`), each
+        scaled to unit Frobenius norm.
     """
 
     basis: Basis
     coefs: np.ndarray
     orient_ops: np.ndarray | None = None
+    mult_ops: np.ndarray | None = None
 
     @property
     def k(self) -> int:
@@ -144,7 +174,7 @@ def shape_features(
     n_descriptors: int = DEFAULT_N_DESCRIPTORS,
     landmarks: np.ndarray | None = None,
     n_landmark_scales: int = 20,
-    orient_step: int | None = DEFAULT_ORIENT_STEP,
+    op_step: int | None = DEFAULT_OP_STEP,
 ) -> ShapeFeatures:
     """WKS (and optional landmark) descriptors of one shape, projected on its basis.
 
@@ -158,8 +188,8 @@ def shape_features(
     landmarks : ``(L,)`` vertex ids, the same order on every shape; adds
         ``L * n_landmark_scales`` wave kernel maps (:func:`czo.descriptors.landmark_descriptors`).
     n_landmark_scales : scales per landmark.
-    orient_step : build an orientation operator from every ``orient_step``-th WKS band;
-        ``None`` for none.
+    op_step : build orientation and multiplication operators from every ``op_step``-th WKS
+        band; ``None`` for none.
 
     Returns
     -------
@@ -168,14 +198,16 @@ def shape_features(
     if basis.k < k:
         raise ValueError(f"{mesh.name or 'mesh'}: basis has {basis.k} eigenpairs, k={k} asked")
     desc = wks(basis, n_descriptors)
-    ops = None
-    if orient_step:
-        ops = _unit_frobenius(orientation_operators(mesh, basis, desc[:, ::orient_step], k=k))
+    orient = mult = None
+    if op_step:
+        bands = desc[:, ::op_step]
+        orient = _unit_frobenius(orientation_operators(mesh, basis, bands, k=k))
+        mult = _unit_frobenius(multiplication_operators(basis, bands, k=k))
     if landmarks is not None:
         desc = np.hstack([desc, landmark_descriptors(basis, landmarks, n_scales=n_landmark_scales)])
     small = basis.truncate(k)
     coefs = pinv_mass(small.evecs, small.mass) @ _unit_mass_norm(desc, basis.mass)
-    return ShapeFeatures(small, coefs, ops)
+    return ShapeFeatures(small, coefs, orient, mult)
 
 
 def _normal_matrix(
@@ -186,30 +218,31 @@ def _normal_matrix(
     ops_j: np.ndarray,
     w_desc: float,
     w_lap: float,
-    w_orient: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Dense normal equations ``H vec(C) = b`` (row-major ``vec``) of the full objective."""
+    """Dense normal equations ``H vec(C) = b`` (row-major ``vec``) of the full objective.
+
+    ``ops_i`` ``(n_ops, k_i, k_i)`` and ``ops_j`` ``(n_ops, k_j, k_j)`` are the weighted
+    operator pairs ``P_f, Q_f`` of the module docstring.
+    """
     k_j, k_i = coef_j.shape[0], coef_i.shape[0]
     n = k_j * k_i
     wd = w_desc / coef_i.shape[1]
-    wo = w_orient / ops_i.shape[0]
     H = np.zeros((n, n))
-    # I (x) A_i A_i^T: block-diagonal, one (k_i, k_i) block per row of C.
-    gram_i = wd * coef_i @ coef_i.T
-    gram_i += wo * np.einsum("fab,fcb->ac", ops_i, ops_i)  # sum_f O_i O_i^T
+    # I (x) (A_i A_i^T + sum_f P_f P_f^T): block-diagonal, one (k_i, k_i) block per row of C.
+    gram_i = wd * coef_i @ coef_i.T + np.einsum("fab,fcb->ac", ops_i, ops_i)
     for r in range(k_j):
         H[r * k_i : (r + 1) * k_i, r * k_i : (r + 1) * k_i] = gram_i
-    # sum_f O_j^T O_j (x) I_i: diagonal inside each (k_i, k_i) block.
-    gram_j = wo * np.einsum("fba,fbc->ac", ops_j, ops_j)
+    # sum_f Q_f^T Q_f (x) I_i: diagonal inside each (k_i, k_i) block.
+    gram_j = np.einsum("fba,fbc->ac", ops_j, ops_j)
     H4 = H.reshape(k_j, k_i, k_j, k_i)
     idx = np.arange(k_i)
     H4[:, idx, :, idx] += gram_j[None]
-    # sum_f O_j (x) O_i: one GEMM over the stacked operators, then the Kronecker layout.
+    # sum_f Q_f (x) P_f: one GEMM over the stacked operators, then the Kronecker layout.
     cross = (ops_j.reshape(ops_j.shape[0], -1).T @ ops_i.reshape(ops_i.shape[0], -1)).reshape(
         k_j, k_j, k_i, k_i
     )
     cross = cross.transpose(0, 2, 1, 3).reshape(n, n)
-    H -= wo * (cross + cross.T)
+    H -= cross + cross.T
     H[np.diag_indices(n)] += w_lap * lap_pen.ravel()
     b = (wd * coef_j @ coef_i.T).ravel()
     return H, b
@@ -224,16 +257,15 @@ def _solve_fmap(
     ops_j: np.ndarray | None,
     w_desc: float,
     w_lap: float,
-    w_orient: float,
     solver: str = "cg",
 ) -> np.ndarray:
-    """``C_ij (k_j, k_i)`` minimising the objective of the module docstring."""
+    """``C_ij (k_j, k_i)`` minimising the objective; ``ops_*`` are weighted (or ``None``)."""
     if solver not in ("cg", "cholesky"):
         raise ValueError(f"unknown solver {solver!r}; use 'cg' or 'cholesky'")
     k_j, k_i = coef_j.shape[0], coef_i.shape[0]
     scale = max(float(evals_i[-1]), float(evals_j[-1]), 1e-300)
     lap_pen = ((evals_i[None, :] - evals_j[:, None]) / scale) ** 2  # (k_j, k_i)
-    if ops_i is None or w_orient == 0:
+    if ops_i is None:
         # Rows of C decouple: (w_d/d A_i A_i^T + w_lap diag(pen_r)) c_r = w_d/d A_i a_j,r.
         wd = w_desc / coef_i.shape[1]
         gram = wd * coef_i @ coef_i.T
@@ -242,9 +274,9 @@ def _solve_fmap(
         rhs = wd * coef_j @ coef_i.T  # (k_j, k_i)
         return np.linalg.solve(systems, rhs[:, :, None])[:, :, 0]
     if solver == "cholesky":
-        H, b = _normal_matrix(coef_i, coef_j, lap_pen, ops_i, ops_j, w_desc, w_lap, w_orient)
+        H, b = _normal_matrix(coef_i, coef_j, lap_pen, ops_i, ops_j, w_desc, w_lap)
         return sla.solve(H, b, assume_a="pos", overwrite_a=True).reshape(k_j, k_i)
-    return _pcg_fmap(coef_i, coef_j, lap_pen, ops_i, ops_j, w_desc, w_lap, w_orient)
+    return _pcg_fmap(coef_i, coef_j, lap_pen, ops_i, ops_j, w_desc, w_lap)
 
 
 def _pcg_fmap(
@@ -255,33 +287,30 @@ def _pcg_fmap(
     ops_j: np.ndarray,
     w_desc: float,
     w_lap: float,
-    w_orient: float,
 ) -> np.ndarray:
     """Preconditioned conjugate gradients on the normal equations, in matrix form.
 
-    The operator ``C -> C G_i + G_j C + w_lap pen * C - wo sum_f (O_j C O_i^T + O_j^T C O_i)``
-    costs ``O(d_o k^3)``; the preconditioner is the exact block diagonal of ``H`` (one
+    The operator ``C -> C G_i + G_j C + w_lap pen * C - sum_f (Q_f C P_f^T + Q_f^T C P_f)``
+    costs ``O(n_ops k^3)``; the preconditioner is the exact block diagonal of ``H`` (one
     ``(k_i, k_i)`` block per row of ``C``), which leaves out only the cross terms between
     rows.
     """
     k_j, k_i = lap_pen.shape
     wd = w_desc / coef_i.shape[1]
-    wo = w_orient / ops_i.shape[0]
-    gram_i = wd * coef_i @ coef_i.T + wo * np.einsum("fab,fcb->ac", ops_i, ops_i)
-    gram_j = wo * np.einsum("fba,fbc->ac", ops_j, ops_j)
+    gram_i = wd * coef_i @ coef_i.T + np.einsum("fab,fcb->ac", ops_i, ops_i)
+    gram_j = np.einsum("fba,fbc->ac", ops_j, ops_j)
     ops_i_t = ops_i.transpose(0, 2, 1)
     ops_j_t = ops_j.transpose(0, 2, 1)
     diag = w_lap * lap_pen
 
     def apply(C: np.ndarray) -> np.ndarray:
         cross = (ops_j @ C[None] @ ops_i_t).sum(axis=0) + (ops_j_t @ C[None] @ ops_i).sum(axis=0)
-        return C @ gram_i + gram_j @ C + diag * C - wo * cross
+        return C @ gram_i + gram_j @ C + diag * C - cross
 
     blocks = np.broadcast_to(gram_i, (k_j, k_i, k_i)).copy()
     blocks[:, np.arange(k_i), np.arange(k_i)] += diag + np.diag(gram_j)[:, None]
-    # Cross terms inside a block come from diag(O_j); zero for antisymmetric operators.
-    diag_j = np.einsum("frr->fr", ops_j)
-    blocks -= wo * np.einsum("fr,fab->rab", diag_j, ops_i + ops_i_t)
+    # Cross terms inside a block come from diag(Q_f); zero for antisymmetric operators.
+    blocks -= np.einsum("fr,fab->rab", np.einsum("frr->fr", ops_j), ops_i + ops_i_t)
     blocks_inv = np.linalg.inv(blocks)
 
     def precondition(R: np.ndarray) -> np.ndarray:
@@ -305,8 +334,38 @@ def _pcg_fmap(
         rz, rz_old = float((R * Z).sum()), rz
         P = Z + (rz / rz_old) * P
     # Not converged (very ill-conditioned weights): the direct solve is always exact.
-    H, b = _normal_matrix(coef_i, coef_j, lap_pen, ops_i, ops_j, w_desc, w_lap, w_orient)
+    H, b = _normal_matrix(coef_i, coef_j, lap_pen, ops_i, ops_j, w_desc, w_lap)
     return sla.solve(H, b, assume_a="pos", overwrite_a=True).reshape(k_j, k_i)
+
+
+def _weighted_ops(
+    feat_i: ShapeFeatures,
+    feat_j: ShapeFeatures,
+    w_orient: float,
+    w_comm: float,
+    orientation: str,
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Stacked operator pairs ``(P_f, Q_f)``, each term's weight folded in as a square root."""
+    if orientation not in ("direct", "reversing"):
+        raise ValueError(f"orientation must be 'direct' or 'reversing', got {orientation!r}")
+    sign = 1.0 if orientation == "direct" else -1.0
+    pi, pj = [], []
+    for name, w, op_i, op_j, s in (
+        ("orientation", w_orient, feat_i.orient_ops, feat_j.orient_ops, sign),
+        ("multiplication", w_comm, feat_i.mult_ops, feat_j.mult_ops, 1.0),
+    ):
+        if w == 0 or op_i is None or op_j is None:
+            continue
+        if op_i.shape[0] != op_j.shape[0]:
+            raise ValueError(
+                f"{name} operator counts differ: {op_i.shape[0]} on S_i, {op_j.shape[0]} on S_j"
+            )
+        c = np.sqrt(w / op_i.shape[0])
+        pi.append(c * op_i)
+        pj.append(s * c * op_j)
+    if not pi:
+        return None, None
+    return np.concatenate(pi), np.concatenate(pj)
 
 
 def fmap_from_features(
@@ -316,6 +375,7 @@ def fmap_from_features(
     w_desc: float = 1.0,
     w_lap: float = DEFAULT_W_LAP,
     w_orient: float = DEFAULT_W_ORIENT,
+    w_comm: float = DEFAULT_W_COMM,
     orientation: str = "direct",
     solver: str = "cg",
 ) -> np.ndarray:
@@ -324,8 +384,8 @@ def fmap_from_features(
     Parameters
     ----------
     feat_i, feat_j : :func:`shape_features` of ``S_i`` and ``S_j`` (same descriptors).
-    w_desc, w_lap, w_orient : term weights (module docstring); ``w_orient`` is ignored when
-        the features carry no orientation operators.
+    w_desc, w_lap, w_orient, w_comm : term weights (module docstring); an operator term is
+        dropped when the features do not carry its operators.
     orientation : ``"direct"`` (orientation-preserving maps) or ``"reversing"`` (mirror
         maps: ``O_j`` enters with a minus sign).
     solver : ``"cg"`` (preconditioned conjugate gradients, default) or ``"cholesky"``
@@ -340,17 +400,7 @@ def fmap_from_features(
             f"descriptor counts differ: {feat_i.coefs.shape[1]} on S_i, "
             f"{feat_j.coefs.shape[1]} on S_j"
         )
-    if orientation not in ("direct", "reversing"):
-        raise ValueError(f"orientation must be 'direct' or 'reversing', got {orientation!r}")
-    ops_i, ops_j = feat_i.orient_ops, feat_j.orient_ops
-    if ops_i is None or ops_j is None:
-        ops_i = ops_j = None
-    elif ops_i.shape[0] != ops_j.shape[0]:
-        raise ValueError(
-            f"orientation operator counts differ: {ops_i.shape[0]} on S_i, {ops_j.shape[0]} on S_j"
-        )
-    elif orientation == "reversing":
-        ops_j = -ops_j
+    ops_i, ops_j = _weighted_ops(feat_i, feat_j, w_orient, w_comm, orientation)
     return _solve_fmap(
         feat_i.coefs,
         feat_j.coefs,
@@ -360,7 +410,6 @@ def fmap_from_features(
         ops_j,
         w_desc,
         w_lap,
-        w_orient,
         solver,
     )
 
@@ -376,6 +425,7 @@ def fmap_from_descriptors(
     w_lap: float = DEFAULT_W_LAP,
     w_orient: float = DEFAULT_W_ORIENT,
     orient_ops: tuple[np.ndarray, np.ndarray] | None = None,
+    w_comm: float = 0.0,
     orientation: str = "direct",
     solver: str = "cg",
 ) -> np.ndarray:
@@ -394,6 +444,8 @@ def fmap_from_descriptors(
     w_desc, w_lap, w_orient : term weights.
     orient_ops : ``(O_i (d_o, k, k), O_j (d_o, k, k))`` orientation operators
         (:func:`czo.descriptors.orientation_operators`); the term is dropped when ``None``.
+    w_comm : weight of descriptor commutativity, with the multiplication operators of every
+        descriptor column (0, the default, drops the term).
     orientation : ``"direct"`` or ``"reversing"``.
     solver : ``"cg"`` or ``"cholesky"`` (:func:`fmap_from_features`).
 
@@ -415,7 +467,8 @@ def fmap_from_descriptors(
         if basis.k < k:
             raise ValueError(f"basis_{side} has {basis.k} eigenpairs, k={k} asked")
         small = basis.truncate(k)
-        coefs = pinv_mass(small.evecs, small.mass) @ _unit_mass_norm(desc, basis.mass)
+        desc = _unit_mass_norm(desc, basis.mass)
+        coefs = pinv_mass(small.evecs, small.mass) @ desc
         if ops is not None:
             ops = np.asarray(ops, dtype=np.float64)
             if ops.ndim != 3 or ops.shape[1:] != (k, k):
@@ -423,20 +476,22 @@ def fmap_from_descriptors(
                     f"orient_ops[{side}] has shape {ops.shape}, expected (d_o, {k}, {k})"
                 )
             ops = _unit_frobenius(ops)
-        feats.append(ShapeFeatures(small, coefs, ops))
+        mult = _unit_frobenius(multiplication_operators(small, desc)) if w_comm else None
+        feats.append(ShapeFeatures(small, coefs, ops, mult))
     return fmap_from_features(
         feats[0],
         feats[1],
         w_desc=w_desc,
         w_lap=w_lap,
         w_orient=w_orient,
+        w_comm=w_comm,
         orientation=orientation,
         solver=solver,
     )
 
 
 def _p2p_from_features(
-    feat_i: ShapeFeatures, feat_j: ShapeFeatures, n_jobs: int | None, **weights
+    feat_i: ShapeFeatures, feat_j: ShapeFeatures, n_jobs: int | None, **weights: float
 ) -> np.ndarray:
     """``T_ij`` via the reverse problem ``C_ji`` (functions ``S_j -> S_i``)."""
     fmap_ji = fmap_from_features(feat_j, feat_i, **weights)
@@ -453,6 +508,7 @@ def init_automatic(
     n_descriptors: int = DEFAULT_N_DESCRIPTORS,
     w_lap: float = DEFAULT_W_LAP,
     w_orient: float = DEFAULT_W_ORIENT,
+    w_comm: float = DEFAULT_W_COMM,
     n_jobs: int | None = None,
 ) -> np.ndarray:
     """Initial map ``T_ij : S_i -> S_j`` from WKS and an orientation-preserving functional map.
@@ -463,7 +519,7 @@ def init_automatic(
     basis_i, basis_j : their bases, at least ``k`` eigenpairs (more sharpen the WKS).
     k : functional map size.
     n_descriptors : WKS bands.
-    w_lap, w_orient : weights (module docstring).
+    w_lap, w_orient, w_comm : weights (module docstring).
     n_jobs : threads of the nearest-neighbour search (1 inside worker pools).
 
     Returns
@@ -472,7 +528,7 @@ def init_automatic(
     """
     feat_i = shape_features(mesh_i, basis_i, k=k, n_descriptors=n_descriptors)
     feat_j = shape_features(mesh_j, basis_j, k=k, n_descriptors=n_descriptors)
-    return _p2p_from_features(feat_i, feat_j, n_jobs, w_lap=w_lap, w_orient=w_orient)
+    return _p2p_from_features(feat_i, feat_j, n_jobs, w_lap=w_lap, w_orient=w_orient, w_comm=w_comm)
 
 
 def init_from_landmarks(
@@ -487,6 +543,7 @@ def init_from_landmarks(
     n_descriptors: int = DEFAULT_N_DESCRIPTORS,
     w_lap: float = DEFAULT_W_LAP,
     w_orient: float = DEFAULT_W_ORIENT,
+    w_comm: float = DEFAULT_W_COMM,
     n_jobs: int | None = None,
 ) -> np.ndarray:
     """Initial map ``T_ij : S_i -> S_j`` from landmarks, WKS, commutativity and orientation.
@@ -496,7 +553,7 @@ def init_from_landmarks(
     mesh_i, mesh_j, basis_i, basis_j : as in :func:`init_automatic`.
     landmarks_i : ``(L,)`` vertex ids on ``S_i``; ``landmarks_i[l]`` corresponds to
         ``landmarks_j[l]`` ``(L,)`` on ``S_j``.
-    k, n_descriptors, w_lap, w_orient, n_jobs : as in :func:`init_automatic`.
+    k, n_descriptors, w_lap, w_orient, w_comm, n_jobs : as in :func:`init_automatic`.
 
     Returns
     -------
@@ -514,7 +571,7 @@ def init_from_landmarks(
     feat_j = shape_features(
         mesh_j, basis_j, k=k, n_descriptors=n_descriptors, landmarks=landmarks_j
     )
-    return _p2p_from_features(feat_i, feat_j, n_jobs, w_lap=w_lap, w_orient=w_orient)
+    return _p2p_from_features(feat_i, feat_j, n_jobs, w_lap=w_lap, w_orient=w_orient, w_comm=w_comm)
 
 
 def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, scale: bool):
@@ -611,10 +668,11 @@ def init_network(
     n_descriptors: int = DEFAULT_N_DESCRIPTORS,
     w_lap: float = DEFAULT_W_LAP,
     w_orient: float = DEFAULT_W_ORIENT,
+    w_comm: float = DEFAULT_W_COMM,
 ) -> dict[tuple[int, int], np.ndarray]:
     """Initial maps on every directed edge of a network.
 
-    Per-shape features (descriptors, orientation operators) are computed once per shape,
+    Per-shape features (descriptors, operators) are computed once per shape,
     then one functional map is solved per edge.  Shapes and edges run in a thread pool with
     BLAS limited to one thread per task (parallel over tasks, never nested pools).
 
@@ -626,7 +684,7 @@ def init_network(
         (:func:`init_from_landmarks`) or ``"rigid"`` (:func:`init_rigid`).
     landmarks : per shape ``(L,)`` vertex ids, consistently ordered (``"landmarks"`` only).
     n_jobs : worker threads (default: all cores).
-    k, n_descriptors, w_lap, w_orient : as in :func:`init_automatic`.
+    k, n_descriptors, w_lap, w_orient, w_comm : as in :func:`init_automatic`.
 
     Returns
     -------
@@ -660,7 +718,7 @@ def init_network(
         feats = dict(zip(used, pool.map(features, used), strict=True))
         maps = pool.map(
             lambda e: _p2p_from_features(
-                feats[e[0]], feats[e[1]], 1, w_lap=w_lap, w_orient=w_orient
+                feats[e[0]], feats[e[1]], 1, w_lap=w_lap, w_orient=w_orient, w_comm=w_comm
             ),
             edges,
         )

@@ -306,19 +306,17 @@ def read_result(path: str | os.PathLike) -> tuple[CZOResult | EdgeMapsResult, Re
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"result file not found: {path}")
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise ResultError(f"{path}: not a czo result file ({exc})") from None
-    if not isinstance(z, np.lib.npyio.NpzFile):
-        raise ResultError(f"{path}: not a czo result file (a single .npy array)")
-    with z:
+    with open(path, "rb") as fh:
+        if fh.read(4) != b"PK\x03\x04":
+            raise ResultError(f"{path}: not a czo result file (not an .npz archive)")
+        fh.seek(0)
         try:
-            return _read(z, path)
+            with np.load(fh, allow_pickle=False) as z:
+                return _read(z, path)
+        except ResultError:
+            raise
         except (ValueError, KeyError, IndexError, zipfile.BadZipFile, OSError) as exc:
-            if isinstance(exc, ResultError):
-                raise
-            raise ResultError(f"{path}: corrupt result file ({exc})") from None
+            raise ResultError(f"{path}: not a readable czo result file ({exc})") from None
 
 
 def _read(z, path: Path) -> tuple[CZOResult | EdgeMapsResult, ResultMeta]:

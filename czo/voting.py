@@ -7,14 +7,17 @@ For every directed 3-cycle ``a -> b -> c -> a`` whose three functional maps exis
     min  sum_e x_e    s.t.  x_ab + x_bc + x_ca >= cost(abc)  for every cycle,  x >= 0
 
 (solved with HiGHS).  Then ``d = x / median(x)`` and ``omega = exp(-d^2 / (2 sigma^2))``
-with ``sigma`` the median of ``d^2`` (as written in the paper).
+with ``sigma`` the median of ``d^2`` (as written in the paper), which is 1 once ``d`` is
+normalised by its median.  The LP's solutions are sparse: when more than half the edges get
+``x = 0`` the median is 0, and ``d`` is normalised by the mean of ``x`` instead (zero-``x``
+edges keep weight 1).
 
 Cost bound: a complete network of ``n`` shapes has ``O(n^3)`` cycles.  With
 ``max_cycles_per_edge`` set, each edge keeps at most that many cycles (a seeded sample),
 so the work is ``O(|E| * max_cycles_per_edge)`` products of ``k x k`` matrices.
 
-Edges in no cycle get ``d = 1`` (the median edge), i.e. ``omega = exp(-1 / (2 sigma^2))``;
-when the network has no cycle at all, every weight is 1.
+Edges in no cycle get ``d = 1`` (the median edge), i.e. ``omega = exp(-1/2)``; when the
+network has no cycle at all, every weight is 1.
 """
 
 from __future__ import annotations
@@ -114,11 +117,14 @@ def voting_weights(
     x = res.x
     in_cycle = np.zeros(len(edges), dtype=bool)
     in_cycle[cols] = True
-    med = float(np.median(x[in_cycle]))
-    if med <= 0:
-        # More than half the edges explain no inconsistency: scale by the typical cost.
-        med = float(np.median(costs)) / 3 or 1.0
-    d = np.where(in_cycle, x / med, 1.0)
-    sigma = float(np.median(d**2)) or 1.0
-    w = np.exp(-(d**2) / (2 * sigma**2))
+    xc = x[in_cycle]
+    tiny = 1e-9 * max(float(costs.max()), 1e-300)
+    scale = float(np.median(xc))
+    if scale <= tiny:
+        # The LP solution is sparse: when most edges explain no inconsistency the median is
+        # 0; the mean then sets the scale, so the few inconsistent edges stand out.
+        scale = float(xc.mean()) if xc.mean() > tiny else 1.0
+    d = np.where(in_cycle, x / scale, 1.0)
+    # With d normalised by its median, the paper's sigma (median of d^2) is 1.
+    w = np.exp(-(d**2) / 2.0)
     return {e: float(w[t]) for t, e in enumerate(edges)}

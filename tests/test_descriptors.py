@@ -11,6 +11,7 @@ from czo.descriptors import (
     gradient_operator,
     hks,
     landmark_descriptors,
+    multiplication_operators,
     orientation_operator,
     orientation_operators,
     wks,
@@ -144,3 +145,16 @@ def test_orientation_operators_commute_with_vertex_order(shape, permuted):
         np.sum(basis_p.evecs[:, :20] * basis.evecs[perm, :20] * basis.mass[perm, None], 0)
     )
     np.testing.assert_allclose(ops_p, signs[:, None] * ops * signs[None, :], atol=1e-8)
+
+
+def test_multiplication_operators(shape):
+    mesh, basis = shape
+    f = wks(basis, 8)[:, [1, 6]]
+    ops = multiplication_operators(basis, np.column_stack([np.ones(mesh.n_vertices), f]), k=25)
+    assert ops.shape == (3, 25, 25)
+    np.testing.assert_allclose(ops[0], np.eye(25), atol=1e-10)  # M-orthonormal basis
+    np.testing.assert_allclose(ops, ops.transpose(0, 2, 1), atol=1e-12)
+    # D_f applied to coefficients of g gives the projection of f * g.
+    g = basis.evecs[:, 3]
+    proj = basis.evecs[:, :25].T @ (basis.mass * f[:, 0] * g)
+    np.testing.assert_allclose(ops[1][:, 3], proj, atol=1e-12)

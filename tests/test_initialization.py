@@ -57,16 +57,18 @@ def mean_error(coll, i: int, j: int, p2p_ij: np.ndarray) -> float:
 def _random_features(rng, k: int, d: int, d_o: int, antisymmetric: bool) -> ShapeFeatures:
     evals = np.sort(rng.uniform(0, 50, k))
     fake = Basis(evals, np.zeros((3, k)), np.ones(3))
-    ops = rng.standard_normal((d_o, k, k))
+    orient = rng.standard_normal((d_o, k, k))
     if antisymmetric:  # like real orientation operators
-        ops = ops - ops.transpose(0, 2, 1)
-    return ShapeFeatures(fake, rng.standard_normal((k, d)), ops)
+        orient = orient - orient.transpose(0, 2, 1)
+    mult = rng.standard_normal((d_o + 1, k, k))
+    mult = mult + mult.transpose(0, 2, 1)
+    return ShapeFeatures(fake, rng.standard_normal((k, d)), orient, mult)
 
 
-def _least_squares_fmap(fi, fj, w_lap, w_orient):
+def _least_squares_fmap(fi, fj, w_lap, w_orient, w_comm, sign=1.0):
     """Stacked least-squares system of the objective, written with explicit Kronecker products."""
     k = fi.k
-    d, d_o = fi.coefs.shape[1], fi.orient_ops.shape[0]
+    d = fi.coefs.shape[1]
     eye = np.eye(k)
     scale = max(fi.basis.evals[-1], fj.basis.evals[-1])
     rows = [np.sqrt(1 / d) * np.kron(eye, fi.coefs.T)]  # vec(C A_i), row-major vec
@@ -74,9 +76,13 @@ def _least_squares_fmap(fi, fj, w_lap, w_orient):
     lap = (fi.basis.evals[None, :] - fj.basis.evals[:, None]) / scale
     rows.append(np.sqrt(w_lap) * np.diag(lap.ravel()))
     rhs.append(np.zeros(k * k))
-    for oi, oj in zip(fi.orient_ops, fj.orient_ops, strict=True):
-        rows.append(np.sqrt(w_orient / d_o) * (np.kron(eye, oi.T) - np.kron(oj, eye)))
-        rhs.append(np.zeros(k * k))
+    for w, ops_i, ops_j in (
+        (w_orient, fi.orient_ops, sign * fj.orient_ops),
+        (w_comm, fi.mult_ops, fj.mult_ops),
+    ):
+        for oi, oj in zip(ops_i, ops_j, strict=True):
+            rows.append(np.sqrt(w / len(ops_i)) * (np.kron(eye, oi.T) - np.kron(oj, eye)))
+            rhs.append(np.zeros(k * k))
     sol = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
     return sol.reshape(k, k)
 
@@ -87,13 +93,25 @@ def test_fmap_solvers_match_explicit_least_squares(solver, antisymmetric):
     rng = np.random.default_rng(0)
     fi = _random_features(rng, 7, 9, 3, antisymmetric)
     fj = _random_features(rng, 7, 9, 3, antisymmetric)
-    expected = _least_squares_fmap(fi, fj, 0.05, 0.2)
-    got = fmap_from_features(fi, fj, w_lap=0.05, w_orient=0.2, solver=solver)
-    np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-9)
-    # Without orientation the rows decouple; the dense path with zero weight agrees.
-    no_orient = _least_squares_fmap(fi, fj, 0.05, 0.0)
+    for w_orient, w_comm, orientation in ((0.2, 0.1, "direct"), (0.3, 0.0, "reversing")):
+        sign = 1.0 if orientation == "direct" else -1.0
+        expected = _least_squares_fmap(fi, fj, 0.05, w_orient, w_comm, sign)
+        got = fmap_from_features(
+            fi,
+            fj,
+            w_lap=0.05,
+            w_orient=w_orient,
+            w_comm=w_comm,
+            orientation=orientation,
+            solver=solver,
+        )
+        np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-9)
+    # Without operator terms the rows decouple.
     np.testing.assert_allclose(
-        fmap_from_features(fi, fj, w_lap=0.05, w_orient=0.0), no_orient, rtol=1e-8, atol=1e-10
+        fmap_from_features(fi, fj, w_lap=0.05, w_orient=0.0, w_comm=0.0),
+        _least_squares_fmap(fi, fj, 0.05, 0.0, 0.0),
+        rtol=1e-8,
+        atol=1e-10,
     )
 
 

@@ -91,3 +91,15 @@ def test_block_matrix_matches_objective(sparse):
     parts = [Yr[i * 5 : (i + 1) * 5] for i in range(4)]
     obj = sum(w[e] * np.linalg.norm(C @ parts[e[0]] - parts[e[1]]) ** 2 for e, C in fmaps.items())
     assert np.trace(Yr.T @ (W @ Yr)) == pytest.approx(obj, rel=1e-10)
+
+
+def test_edges_outside_cycles_keep_a_neutral_weight():
+    # Triangle 0-1-2 plus a pendant shape 3 linked only to 2: its edges are in no cycle.
+    _, fm = consistent_network(n=4, k=6, seed=3)
+    fm = {e: C for e, C in fm.items() if 3 not in e or {e[0], e[1]} == {2, 3}}
+    fm[(0, 1)] = ortho_group.rvs(6, random_state=1)  # the one inconsistent edge
+    w = voting_weights(fm, max_cycles_per_edge=None)
+    assert w[(2, 3)] == pytest.approx(np.exp(-0.5)) and w[(3, 2)] == pytest.approx(np.exp(-0.5))
+    assert w[(0, 1)] < 0.05
+    # Most LP distances are 0 here: the consistent edges keep weight 1, nothing collapses.
+    assert all(w[e] == pytest.approx(1.0) for e in ((1, 2), (2, 0), (2, 1)))
