@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench lint format clean
+.PHONY: demo test bench bench-full lint format clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -19,6 +19,9 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m czo.bench_suite --out bench_out
+
+bench-full: $(STAMP)
+	$(BIN)/python -m czo.bench_suite --out bench_out --full
 
 lint: $(STAMP)
 	$(BIN)/ruff check czo tests

@@ -7,7 +7,8 @@ Two parts, both written to ``DIR`` as JSON plus a readable markdown table:
   measured DGEMM peak, and pairwise ZoomOut time per pair (20 -> 100 step 5, 1000 samples);
 * one folder per dataset run by :func:`czo.benchmark.run_benchmark` (methods side by side
   on the same initial maps): TOSCA_r (WKSini_direct), camel_gallop (given maps, no ground
-  truth), SHREC'07 fourleg and human (5 landmarks), FAUST_r (automatic WKS initial maps).
+  truth), SHREC'07 fourleg and human (5 landmarks); with ``--full`` (``make bench-full``)
+  also FAUST_r from automatic and from 5-landmark initial maps.
 
 Real data come from ``$CZO_DATA`` (default ``../shared/data``); absent datasets are
 skipped with a message.  Timings depend on the machine: the tables name its core count.
@@ -52,7 +53,13 @@ SUITE = [
         "zoomout,czo,czo-iso",
         {"k_init": 30, "k_final": 80, "step": 2},
     ),
-    ("faust_r", "faust_r", "auto", "zoomout,czo-iso", {}),
+]
+
+# FAUST_r (100 shapes, 600 edges): the latent-basis eigenproblem has n k = 10,000 rows at
+# k = 100 and the sparse solver takes minutes per run here, so it is in the --full suite.
+FULL = [
+    ("faust_r_auto", "faust_r", "auto", "zoomout,czo-iso", {}),
+    ("faust_r_landmarks5", "faust_r", "landmarks:5", "zoomout,czo-iso", {}),
 ]
 
 
@@ -163,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="bench_out")
     p.add_argument("--data", default=os.environ.get("CZO_DATA", "../shared/data"))
     p.add_argument("--only", default=None, help="comma-separated suite entries (default all)")
+    p.add_argument("--full", action="store_true", help="also run the FAUST_r entries")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -176,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
         table = foundation_table(res)
         _atomic_write(out / "foundation.md", table)
         print(table, flush=True)
-    for folder, sub, init, methods, extra in SUITE:
+    entries = SUITE + FULL if (args.full or only is not None) else SUITE
+    for folder, sub, init, methods, extra in entries:
         if only is not None and folder not in only:
             continue
         root = data / sub

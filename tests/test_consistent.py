@@ -164,3 +164,18 @@ def test_schedule_and_size_validation(collection):
         ConsistentZoomOut(latent_fraction=0)
     with pytest.raises(ValueError):
         ConsistentZoomOut(k_init=30, k_final=20)
+
+
+def test_dask_executor_gives_the_same_result(collection):
+    distributed = pytest.importorskip("distributed")
+    coll, shapes = collection
+    maps, _ = sparse_noisy_network(coll)
+    net = MapNetwork.from_shapes(shapes, maps)
+    small = dict(k_init=10, k_final=20, step=5)
+    ref = ConsistentZoomOut(**small).fit(shapes, net)
+    with distributed.Client(
+        processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None
+    ) as client:
+        res = ConsistentZoomOut(executor=client.get_executor(), **small).fit(shapes, net)
+    for a, b in zip(ref.embeddings, res.embeddings, strict=True):
+        np.testing.assert_array_equal(a, b)
