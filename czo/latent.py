@@ -9,13 +9,15 @@ objective gives ``tr(Y^T W Y)`` with the block matrix ``W`` (``nk x nk``)::
 
 which is Eq. (12) when the edge set and weights are symmetric.  ``Y`` is ``sqrt(n)`` times
 the eigenvectors of the ``m`` smallest eigenvalues: dense ``eigh`` up to ``nk <= dense_max``,
-sparse shift-invert ``eigsh`` beyond.  The canonicalisation of [HAGO19] diagonalises
+shift-invert Lanczos (``eigsh``) on a dense Cholesky factor up to ``chol_max``, on a sparse
+LU factor beyond.  The canonicalisation of [HAGO19] diagonalises
 ``E = sum_i Y_i^T Lambda_i Y_i`` (``E U = U Lambda``) and returns ``Y_i U``, columns
 ordered by ascending ``Lambda``.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -68,6 +70,7 @@ def latent_bases(
     m: int | None = None,
     *,
     dense_max: int = 2000,
+    chol_max: int = 16000,
 ) -> list[np.ndarray]:
     """Solve Eq. (6): latent bases ``Y_i`` of shape ``(k, m)`` with ``sum_i Y_i^T Y_i = n I``.
 
@@ -77,20 +80,50 @@ def latent_bases(
     weights : ``{(i, j): omega_ij}``.
     m : number of latent functions (default ``k``).
     dense_max : largest ``n k`` solved with dense ``eigh``.
+    chol_max : largest ``n k`` solved by shift-invert Lanczos on a dense Cholesky factor
+        (memory ``8 (n k)^2`` bytes: 2 GB at 16,000); beyond it sparse shift-invert ``eigsh``.
     """
     m = k if m is None else m
     N = n_shapes * k
     if N <= dense_max:
         W = latent_block_matrix(fmaps, weights, n_shapes, k)
         _, vecs = sla.eigh(W, subset_by_index=[0, m - 1], driver="evr")
+        return _split(np.sqrt(n_shapes) * vecs, n_shapes, k)
+    # Shift-invert Lanczos: W is PSD with eigenvalues near 0 for a consistent network, so
+    # W + eps I is positive definite and its inverse has the wanted eigenvalues on top.
+    v0 = np.random.default_rng(0).standard_normal(N)
+    if N <= chol_max:
+        # A dense Cholesky factor (N^3 / 3 flops) beats sparse LU here: the shape graph is
+        # an expander, so sparse factors fill in (measured at N = 10^4: LU 17-30 s, Cholesky
+        # 10 s).  LOBPCG preconditioned by the exact inverse then converges in ~10 block
+        # iterations (measured 8 s against 30 s for Lanczos with one solve per step).
+        W = latent_block_matrix(fmaps, weights, n_shapes, k)
+        eps = 1e-6 * float(np.abs(np.diag(W)).mean() or 1.0)
+        W[np.diag_indices(N)] += eps
+        factor = sla.cho_factor(W, lower=True, check_finite=False)
+        W[np.diag_indices(N)] -= eps
+
+        def solve(x: np.ndarray) -> np.ndarray:
+            return sla.cho_solve(factor, x, check_finite=False)
+
+        inv = spla.LinearOperator((N, N), matvec=solve, matmat=solve, dtype=float)
+        X = np.random.default_rng(0).standard_normal((N, m))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # convergence is checked below
+            vals, vecs = spla.lobpcg(W, X, M=inv, largest=False, tol=1e-8, maxiter=200)
+        resid = np.linalg.norm(W @ vecs - vecs * vals, axis=0).max()
+        if not resid <= 1e-6 * float(np.abs(np.diag(W)).mean() or 1.0):
+            vals, vecs = spla.eigsh(inv, k=m, which="LM", v0=v0)
+            vals = 1.0 / vals - eps
     else:
         W = latent_block_matrix(fmaps, weights, n_shapes, k, sparse=True)
-        # W is PSD with eigenvalues near 0 for a consistent network: shift just below 0.
         scale = float(abs(W.diagonal()).mean()) or 1.0
-        v0 = np.random.default_rng(0).standard_normal(N)
         vals, vecs = spla.eigsh(W.tocsc(), k=m, sigma=-1e-3 * scale, which="LM", v0=v0)
-        vecs = vecs[:, np.argsort(vals)]
-    Y = np.sqrt(n_shapes) * vecs
+    vecs = vecs[:, np.argsort(vals)]
+    return _split(np.sqrt(n_shapes) * vecs, n_shapes, k)
+
+
+def _split(Y: np.ndarray, n_shapes: int, k: int) -> list[np.ndarray]:
     return [Y[i * k : (i + 1) * k] for i in range(n_shapes)]
 
 

@@ -59,11 +59,15 @@ def test_latent_bases_of_a_consistent_network():
     np.testing.assert_allclose(stacked.T @ stacked, n * np.eye(k), atol=1e-9)
     for (i, j), C in fmaps.items():
         np.testing.assert_allclose(C @ Ys[i], Ys[j], atol=1e-8)
-    sparse = latent_bases(fmaps, w, n, k, dense_max=0)
-    s = np.vstack(sparse)
-    np.testing.assert_allclose(s.T @ s, n * np.eye(k), atol=1e-8)
-    for (i, j), C in fmaps.items():
-        np.testing.assert_allclose(C @ sparse[i], sparse[j], atol=1e-6)
+    # The large-network solvers: dense Cholesky + LOBPCG, and sparse shift-invert Lanczos.
+    for other in (
+        latent_bases(fmaps, w, n, k, dense_max=0),
+        latent_bases(fmaps, w, n, k, dense_max=0, chol_max=0),
+    ):
+        s = np.vstack(other)
+        np.testing.assert_allclose(s.T @ s, n * np.eye(k), atol=1e-8)
+        for (i, j), C in fmaps.items():
+            np.testing.assert_allclose(C @ other[i], other[j], atol=1e-6)
 
 
 def test_canonicalisation_diagonalises_E_and_cclb_truncates():
