@@ -33,7 +33,7 @@ from .network import n_cores, prepare_shapes
 from .spectral import compute_basis
 from .zoomout import zoomout
 
-ALL_METHODS = "zoomout,icp,czo,czo-iso,fn,icsm,fn+zoomout,icsm+zoomout"
+ALL_METHODS = "zoomout,czo,czo-iso,fn,icsm,fn+zoomout,icsm+zoomout"
 
 SUITE = [
     # (folder, dataset sub-path, init, methods, extra config)
