@@ -6,7 +6,8 @@ dataset names none):
 
 * ``error``: mean normalised geodesic error to the ground truth (Sec. 6), on a seeded
   subset of at most ``max_gt_points`` ground-truth points per pair (the same points for
-  every method; all points when ``None``);
+  every method; all points when ``None``); heat-method geodesics for dense (template)
+  ground truth, exact polyhedral ones for landmarks;
 * ``symmetric_error``: the same, forgiving a whole-map left/right flip (when the dataset
   gives mirrored ground truth);
 * ``bijectivity``: mean of ``||x_p - x_{T_ji(T_ij(p))}|| / sqrt(area)`` over the pairs;
@@ -134,6 +135,8 @@ def _evaluate(ds, names, shapes, pairs, results, config, lm_lines) -> dict:
     out = {m: {"errors": [], "sym_errors": [], "bij": [], "cycle": []} for m in results}
     has_gt = ds.gt_kind is not None
     has_sym = has_gt and ds.has_symmetric_gt
+    # Landmark ground truth has a few points per pair: exact polyhedral geodesics are cheap.
+    exact = ds.gt_kind == "landmarks"
     idx = {n: t for t, n in enumerate(names)}
     by_target: dict[str, list[tuple[str, str]]] = {}
     for a, b in pairs:
@@ -154,10 +157,10 @@ def _evaluate(ds, names, shapes, pairs, results, config, lm_lines) -> dict:
                 sym = ds.gt_correspondence(a, b, symmetric=True)[1] if has_sym else None
                 for m in results:
                     p2p = maps[m][(a, b)]
-                    e = geodesic_error(target, p2p, ids_a[sub], ids_b[sub], solver)
+                    e = geodesic_error(target, p2p, ids_a[sub], ids_b[sub], solver, exact=exact)
                     out[m]["errors"].append(e)
                     if sym is not None:
-                        es = geodesic_error(target, p2p, ids_a[sub], sym[sub], solver)
+                        es = geodesic_error(target, p2p, ids_a[sub], sym[sub], solver, exact=exact)
                         out[m]["sym_errors"].append(es if es.mean() < e.mean() else e)
     rng = np.random.default_rng(config.seed)
     n = len(names)

@@ -62,6 +62,7 @@ class GeodesicSolver:
         )
         self._cache_rows = int(cache_bytes) // (8 * self.n_vertices)
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._flip = None  # edge-flip solver for exact_pairwise, built on first use
 
     def __repr__(self) -> str:
         return f"GeodesicSolver(mesh={self.mesh.name!r}, n_vertices={self.n_vertices})"
@@ -108,6 +109,39 @@ class GeodesicSolver:
         out = np.empty((sources.shape[0], self.n_vertices))
         for k, v in enumerate(sources.tolist()):
             out[k] = self._field(v)
+        return out
+
+    def exact_pairwise(self, a_ids: np.ndarray, b_ids: np.ndarray) -> np.ndarray:
+        """Polyhedral geodesic distances ``d(a_ids[t], b_ids[t])``, one path per pair.
+
+        Uses potpourri3d's edge-flip solver (Sharp & Crane 2020), which shortens the
+        Dijkstra path to a straightest polyhedral geodesic: exact for the shortest path in
+        that path's homotopy class, which is the global one on all but pathological pairs.
+        About 1 ms a pair on a 5k-vertex mesh: cheap for landmark ground truth, where the
+        heat method's smoothing (a few percent) would dominate.
+
+        Parameters
+        ----------
+        a_ids, b_ids : ndarray, shape (p,), int, 0-based vertex ids.
+
+        Returns
+        -------
+        dist : ndarray, shape (p,), float64
+        """
+        a_ids = self._check_ids(a_ids, "a_ids")
+        b_ids = self._check_ids(b_ids, "b_ids")
+        if a_ids.shape != b_ids.shape:
+            raise ValueError(f"{self.mesh.name}: a_ids and b_ids differ in length")
+        if self._flip is None:
+            self._flip = pp3d.EdgeFlipGeodesicSolver(
+                np.ascontiguousarray(self.mesh.vertices, dtype=np.float64),
+                np.ascontiguousarray(self.mesh.faces, dtype=np.int64),
+            )
+        out = np.zeros(a_ids.shape[0])
+        for t, (a, b) in enumerate(zip(a_ids.tolist(), b_ids.tolist(), strict=True)):
+            if a != b:
+                path = self._flip.find_geodesic_path(v_start=a, v_end=b)
+                out[t] = np.linalg.norm(np.diff(path, axis=0), axis=1).sum()
         return out
 
     @property

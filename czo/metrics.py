@@ -83,6 +83,8 @@ def geodesic_error(
     ids_source: np.ndarray,
     ids_target: np.ndarray,
     solver: GeodesicSolver | None = None,
+    *,
+    exact: bool = False,
 ) -> np.ndarray:
     """Normalised geodesic error of a map at ground-truth points.
 
@@ -96,6 +98,8 @@ def geodesic_error(
     solver : a :class:`GeodesicSolver` of ``target`` to reuse (built if ``None``). When it
         caches fields, distances are solved from the ground-truth vertices, so evaluating
         several maps into the same target reuses them.
+    exact : polyhedral geodesics per pair (:meth:`GeodesicSolver.exact_pairwise`, ~1 ms a
+        pair) instead of heat-method fields: for sparse (landmark) ground truth.
 
     Returns
     -------
@@ -113,6 +117,8 @@ def geodesic_error(
         length_of="one per source ground-truth id",
     )
     solver = _solver_for(target, solver)
+    if exact:
+        return solver.exact_pairwise(p2p[ids_source], ids_target) / np.sqrt(target.area)
     # With a cache, solve from the ground-truth side: it is the same for every pair with
     # this target, so its fields are reused; otherwise from whichever side is cheaper.
     sources = "b" if solver.caching else "auto"

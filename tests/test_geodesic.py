@@ -135,3 +135,19 @@ def test_validation(unit_sphere):
         solver.pairwise(np.array([0]), np.array([-1]))
     assert solver.distances_from(np.array([], dtype=int)).shape == (0, mesh.n_vertices)
     assert "sphere" in repr(solver)
+
+
+def test_exact_pairwise_matches_great_circles_better_than_heat(unit_sphere):
+    mesh, solver = unit_sphere
+    rng = np.random.default_rng(0)
+    a, b = rng.integers(0, mesh.n_vertices, 40), rng.integers(0, mesh.n_vertices, 40)
+    b[0] = a[0]  # a zero-length pair
+    truth = great_circle(mesh, a, b)[np.arange(40), np.arange(40)]
+    exact = solver.exact_pairwise(a, b)
+    assert exact[0] == 0.0
+    far = truth > 0.3
+    # Chords of a polyhedral sphere inscribed in the unit sphere: slightly shorter, < 1%.
+    rel = np.abs(exact[far] - truth[far]) / truth[far]
+    assert rel.max() < 0.01
+    heat = solver.pairwise(a, b)
+    assert rel.mean() < (np.abs(heat[far] - truth[far]) / truth[far]).mean()
