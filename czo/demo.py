@@ -25,7 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import (
+from .datasets.described import load_dataset
+from .datasets.synthetic import SyntheticCollection, make_collection, write_collection
+from .geodesic import GeodesicSolver
+from .mapio import write_p2p
+from .metrics import geodesic_error
+from .network import MapNetwork, prepare_shapes
+from .pipeline import (
     CachedMaps,
     find_meshes,
     load_meshes,
@@ -34,12 +40,6 @@ from .cli import (
     read_map_folder,
     refine,
 )
-from .datasets.described import load_dataset
-from .datasets.synthetic import SyntheticCollection, make_collection, write_collection
-from .geodesic import GeodesicSolver
-from .mapio import write_p2p
-from .metrics import geodesic_error
-from .network import MapNetwork, prepare_shapes
 from .plot import render_meshes, vertex_colors
 from .results import ResultMeta, save_result
 
