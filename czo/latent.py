@@ -17,6 +17,7 @@ ordered by ascending ``Lambda``.
 
 from __future__ import annotations
 
+import os
 import warnings
 from collections.abc import Mapping, Sequence
 
@@ -24,6 +25,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from threadpoolctl import threadpool_limits
 
 __all__ = ["latent_block_matrix", "latent_bases", "canonicalize", "cclb"]
 
@@ -92,35 +94,53 @@ def latent_bases(
     # Shift-invert Lanczos: W is PSD with eigenvalues near 0 for a consistent network, so
     # W + eps I is positive definite and its inverse has the wanted eigenvalues on top.
     v0 = np.random.default_rng(0).standard_normal(N)
-    if N <= chol_max:
-        # A dense Cholesky factor (N^3 / 3 flops) beats sparse LU here: the shape graph is
-        # an expander, so sparse factors fill in (measured at N = 10^4: LU 17-30 s, Cholesky
-        # 10 s).  LOBPCG preconditioned by the exact inverse then converges in ~10 block
-        # iterations (measured 8 s against 30 s for Lanczos with one solve per step).
-        W = latent_block_matrix(fmaps, weights, n_shapes, k)
-        eps = 1e-6 * float(np.abs(np.diag(W)).mean() or 1.0)
-        W[np.diag_indices(N)] += eps
-        factor = sla.cho_factor(W, lower=True, check_finite=False)
-        W[np.diag_indices(N)] -= eps
-
-        def solve(x: np.ndarray) -> np.ndarray:
-            return sla.cho_solve(factor, x, check_finite=False)
-
-        inv = spla.LinearOperator((N, N), matvec=solve, matmat=solve, dtype=float)
-        X = np.random.default_rng(0).standard_normal((N, m))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # convergence is checked below
-            vals, vecs = spla.lobpcg(W, X, M=inv, largest=False, tol=1e-8, maxiter=200)
-        resid = np.linalg.norm(W @ vecs - vecs * vals, axis=0).max()
-        if not resid <= 1e-6 * float(np.abs(np.diag(W)).mean() or 1.0):
-            vals, vecs = spla.eigsh(inv, k=m, which="LM", v0=v0)
-            vals = 1.0 / vals - eps
-    else:
-        W = latent_block_matrix(fmaps, weights, n_shapes, k, sparse=True)
-        scale = float(abs(W.diagonal()).mean()) or 1.0
-        vals, vecs = spla.eigsh(W.tocsc(), k=m, sigma=-1e-3 * scale, which="LM", v0=v0)
+    # Large factorisations are one big BLAS call each: use every core for them, even when
+    # the caller limited BLAS to one thread for its many small products.
+    with threadpool_limits(_cores()):
+        if N <= chol_max:
+            vals, vecs = _chol_lobpcg(fmaps, weights, n_shapes, k, m, v0)
+        else:
+            W = latent_block_matrix(fmaps, weights, n_shapes, k, sparse=True)
+            scale = float(abs(W.diagonal()).mean()) or 1.0
+            vals, vecs = spla.eigsh(W.tocsc(), k=m, sigma=-1e-3 * scale, which="LM", v0=v0)
     vecs = vecs[:, np.argsort(vals)]
     return _split(np.sqrt(n_shapes) * vecs, n_shapes, k)
+
+
+def _chol_lobpcg(fmaps, weights, n_shapes: int, k: int, m: int, v0: np.ndarray):
+    """Smallest eigenpairs of ``W`` for ``dense_max < n k <= chol_max``.
+
+    A dense Cholesky factor (``N^3 / 3`` flops) beats sparse LU here: the shape graph is an
+    expander, so sparse factors fill in (measured at ``N = 10^4``: LU 17-30 s, Cholesky 10 s).
+    LOBPCG preconditioned by the exact inverse then converged in ~10 block iterations on a
+    synthetic network (8 s, against 30 s for Lanczos with one solve per step); products
+    with ``W`` use its sparse form.  If LOBPCG has not converged after 60 iterations,
+    shift-invert Lanczos on the same factor finishes the job.
+    """
+    N = n_shapes * k
+    Ws = latent_block_matrix(fmaps, weights, n_shapes, k, sparse=True)
+    W = Ws.toarray()
+    eps = 1e-6 * float(np.abs(Ws.diagonal()).mean() or 1.0)
+    W[np.diag_indices(N)] += eps
+    factor = sla.cho_factor(W, lower=True, overwrite_a=True, check_finite=False)
+
+    def solve(x: np.ndarray) -> np.ndarray:
+        return sla.cho_solve(factor, x, check_finite=False)
+
+    inv = spla.LinearOperator((N, N), matvec=solve, matmat=solve, dtype=float)
+    X = np.random.default_rng(0).standard_normal((N, m))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # convergence is checked below
+        vals, vecs = spla.lobpcg(Ws, X, M=inv, largest=False, tol=1e-8, maxiter=60)
+    resid = np.linalg.norm(Ws @ vecs - vecs * vals, axis=0).max()
+    if resid <= 1e-6 * float(np.abs(Ws.diagonal()).mean() or 1.0):
+        return vals, vecs
+    vals, vecs = spla.eigsh(inv, k=m, which="LM", v0=v0)
+    return 1.0 / vals - eps, vecs
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
 def _split(Y: np.ndarray, n_shapes: int, k: int) -> list[np.ndarray]:
