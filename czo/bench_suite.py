@@ -7,8 +7,9 @@ Two parts, both written to ``DIR`` as JSON plus a readable markdown table:
   measured DGEMM peak, and pairwise ZoomOut time per pair (20 -> 100 step 5, 1000 samples);
 * one folder per dataset run by :func:`czo.benchmark.run_benchmark` (methods side by side
   on the same initial maps): TOSCA_r (WKSini_direct), camel_gallop (given maps, no ground
-  truth), SHREC'07 fourleg and human (5 landmarks); with ``--full`` (``make bench-full``)
-  also FAUST_r from automatic and from 5-landmark initial maps.
+  truth), SHREC'07 fourleg and human (5 landmarks), FAUST_r (automatic initial maps,
+  ZoomOut); with ``--full`` (``make bench-full``) also CZO-iso on FAUST_r from automatic
+  and from 5-landmark initial maps.
 
 Real data come from ``$CZO_DATA`` (default ``../shared/data``); absent datasets are
 skipped with a message.  Timings depend on the machine: the tables name its core count.
@@ -35,9 +36,11 @@ from .zoomout import zoomout
 
 ALL_METHODS = "zoomout,czo,czo-iso,fn,icsm,fn+zoomout,icsm+zoomout"
 
+# Dense-ground-truth datasets are evaluated on 500 seeded points per pair in the default
+# suite (heat-method geodesics dominate its time); `czo bench` defaults to 1000.
 SUITE = [
     # (folder, dataset sub-path, init, methods, extra config)
-    ("tosca_r", "tosca_r", "WKSini_direct", ALL_METHODS, {}),
+    ("tosca_r", "tosca_r", "WKSini_direct", ALL_METHODS, {"max_gt_points": 500}),
     ("camel_gallop", "camel_gallop", "given", "zoomout,czo,czo-iso", {}),
     (
         "shrec07_fourleg",
@@ -53,10 +56,11 @@ SUITE = [
         "zoomout,czo,czo-iso",
         {"k_init": 30, "k_final": 80, "step": 2},
     ),
+    ("faust_r", "faust_r", "auto", "zoomout", {"max_gt_points": 500}),
 ]
 
-# FAUST_r (100 shapes, 600 edges): the latent-basis eigenproblem has n k = 10,000 rows at
-# k = 100 and the sparse solver takes minutes per run here, so it is in the --full suite.
+# CZO-iso on FAUST_r (100 shapes, 600 edges): the latent eigenproblem has n k = 10,000 rows
+# at k = 100 and took 7.6 min here, so it is in the --full suite (`make bench-full`).
 FULL = [
     ("faust_r_auto", "faust_r", "auto", "zoomout,czo-iso", {}),
     ("faust_r_landmarks5", "faust_r", "landmarks:5", "zoomout,czo-iso", {}),
