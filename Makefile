@@ -24,8 +24,8 @@ bench-full: $(STAMP)
 	$(BIN)/python -m czo.bench_suite --out bench_out --full
 
 lint: $(STAMP)
-	$(BIN)/ruff check czo tests
-	$(BIN)/ruff format --check czo tests
+	$(BIN)/ruff check czo tests bench
+	$(BIN)/ruff format --check czo tests bench
 
 format: $(STAMP)
 	$(BIN)/ruff format czo tests
