@@ -142,9 +142,18 @@ def _evaluate(ds, names, shapes, pairs, results, config, lm_lines) -> dict:
     for a, b in pairs:
         by_target.setdefault(b, []).append((a, b))
     maps = {m: {} for m in results}
-    for m, res in results.items():
+    # Dense maps are computed once per (method, ordered pair): on large meshes each
+    # p2p call of an embedding result is a full nearest-neighbour search.
+    dense: dict[tuple[str, int, int], np.ndarray] = {}
+
+    def dense_map(m: str, i: int, j: int) -> np.ndarray:
+        if (m, i, j) not in dense:
+            dense[(m, i, j)] = results[m].p2p(i, j)
+        return dense[(m, i, j)]
+
+    for m in results:
         for a, b in pairs:
-            maps[m][(a, b)] = res.p2p(idx[a], idx[b])
+            maps[m][(a, b)] = dense_map(m, idx[a], idx[b])
     if has_gt:
         for b, group in by_target.items():
             target = shapes[idx[b]].mesh
@@ -167,18 +176,18 @@ def _evaluate(ds, names, shapes, pairs, results, config, lm_lines) -> dict:
     cycles = [
         tuple(rng.choice(n, 3, replace=False)) for _ in range(config.n_cycles if n > 2 else 0)
     ]
-    for m, res in results.items():
+    for m in results:
         # A method (or the input) without the reverse map or the cycle's maps is skipped.
         for a, b in pairs:
             i, j = idx[a], idx[b]
             try:
-                back = res.p2p(j, i)
+                back = dense_map(m, j, i)
             except KeyError:
                 continue
             out[m]["bij"].append(bijectivity_error(shapes[i].mesh, maps[m][(a, b)], back).mean())
         for a, b, c in cycles:
             try:
-                cyc = [res.p2p(a, b), res.p2p(b, c), res.p2p(c, a)]
+                cyc = [dense_map(m, a, b), dense_map(m, b, c), dense_map(m, c, a)]
             except KeyError:
                 continue
             out[m]["cycle"].append(cycle_error(shapes[a].mesh, cyc).mean())
