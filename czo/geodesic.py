@@ -67,6 +67,16 @@ class GeodesicSolver:
     def __repr__(self) -> str:
         return f"GeodesicSolver(mesh={self.mesh.name!r}, n_vertices={self.n_vertices})"
 
+    def _check_pairs(self, a_ids, b_ids) -> tuple[np.ndarray, np.ndarray]:
+        a_ids = self._check_ids(a_ids, "a_ids")
+        b_ids = self._check_ids(b_ids, "b_ids")
+        if a_ids.shape != b_ids.shape:
+            raise ValueError(
+                f"{self.mesh.name}: a_ids and b_ids differ in length "
+                f"({a_ids.shape[0]} vs {b_ids.shape[0]})"
+            )
+        return a_ids, b_ids
+
     def _check_ids(self, ids: np.ndarray, what: str) -> np.ndarray:
         ids = np.asarray(ids)
         if ids.ndim != 1:
@@ -128,10 +138,7 @@ class GeodesicSolver:
         -------
         dist : ndarray, shape (p,), float64
         """
-        a_ids = self._check_ids(a_ids, "a_ids")
-        b_ids = self._check_ids(b_ids, "b_ids")
-        if a_ids.shape != b_ids.shape:
-            raise ValueError(f"{self.mesh.name}: a_ids and b_ids differ in length")
+        a_ids, b_ids = self._check_pairs(a_ids, b_ids)
         if self._flip is None:
             self._flip = pp3d.EdgeFlipGeodesicSolver(
                 np.ascontiguousarray(self.mesh.vertices, dtype=np.float64),
@@ -165,13 +172,7 @@ class GeodesicSolver:
         -------
         dist : ndarray, shape (p,), float64
         """
-        a_ids = self._check_ids(a_ids, "a_ids")
-        b_ids = self._check_ids(b_ids, "b_ids")
-        if a_ids.shape != b_ids.shape:
-            raise ValueError(
-                f"{self.mesh.name}: a_ids and b_ids differ in length "
-                f"({a_ids.shape[0]} vs {b_ids.shape[0]})"
-            )
+        a_ids, b_ids = self._check_pairs(a_ids, b_ids)
         if sources not in ("auto", "a", "b"):
             raise ValueError(f"sources must be 'auto', 'a' or 'b', got {sources!r}")
         uniq, inverse = np.unique(a_ids, return_inverse=True)
