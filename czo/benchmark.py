@@ -284,8 +284,6 @@ class _InitialMaps:
 
     maps: dict
 
-    seconds: dict = field(default_factory=dict)
-
     def p2p(self, i: int, j: int) -> np.ndarray:
         return self.maps[(i, j)]
 
@@ -501,7 +499,7 @@ def bench_from_args(args, say: Callable[[str], None]) -> Path:
         raise ValueError(f"--k must be k_init:k_final:step, got {args.k!r}") from None
     config = BenchmarkConfig(
         init=args.init,
-        methods=[m.strip() for m in args.methods.split(",") if m.strip()],
+        methods=parse_methods(args.methods),
         collections=args.collection,
         k_init=k_init,
         k_final=k_final,
