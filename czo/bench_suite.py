@@ -34,10 +34,12 @@ from .network import n_cores, prepare_shapes
 from .spectral import compute_basis
 from .zoomout import zoomout
 
-ALL_METHODS = "zoomout,czo,czo-iso,fn,icsm,fn+zoomout,icsm+zoomout"
+ALL_METHODS = "zoomout,czo,czo-iso,czo-iso-literal,fn,icsm,fn+zoomout,icsm+zoomout"
 
 # Dense-ground-truth datasets are evaluated on 500 seeded points per pair in the default
-# suite (heat-method geodesics dominate its time); `czo bench` defaults to 1000.
+# suite (heat-method geodesics dominate its time); `czo bench` defaults to 1000.  SHREC'07
+# shapes have up to 28k vertices: bijectivity and cycles use 3000 seeded vertices per shape
+# (every map of an embedding result is otherwise a full nearest-neighbour search).
 SUITE = [
     # (folder, dataset sub-path, init, methods, extra config)
     ("tosca_r", "tosca_r", "WKSini_direct", ALL_METHODS, {"max_gt_points": 500}),
@@ -47,14 +49,14 @@ SUITE = [
         "shrec07/fourleg",
         "landmarks:5",
         "zoomout,czo,czo-iso",
-        {"k_init": 30, "k_final": 80, "step": 2},
+        {"k_init": 30, "k_final": 80, "step": 2, "max_eval_vertices": 3000},
     ),
     (
         "shrec07_human",
         "shrec07/human",
         "landmarks:5",
         "zoomout,czo,czo-iso",
-        {"k_init": 30, "k_final": 80, "step": 2},
+        {"k_init": 30, "k_final": 80, "step": 2, "max_eval_vertices": 3000},
     ),
     ("faust_r", "faust_r", "auto", "zoomout", {"max_gt_points": 500}),
 ]

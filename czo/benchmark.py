@@ -21,11 +21,13 @@ Table 1) and cumulative error curves (``curves_<collection>.png``, ``curves_all.
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import os
 import platform
 import tempfile
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,7 +35,8 @@ import numpy as np
 
 from .datasets.described import Dataset, load_dataset
 from .geodesic import GeodesicSolver
-from .metrics import bijectivity_error, cumulative_curve, cycle_error, geodesic_error
+from .knn import nearest_neighbors
+from .metrics import cumulative_curve, geodesic_error, return_error
 from .network import MapNetwork, n_cores, prepare_shapes
 
 __all__ = ["BenchmarkConfig", "run_benchmark", "write_report", "format_table"]
@@ -51,6 +54,9 @@ class BenchmarkConfig:
     collections : restrict to these collections (``None``: all).
     k_init, k_final, step, n_samples : refinement schedule (paper defaults).
     max_gt_points : ground-truth points evaluated per pair (``None``: all).
+    max_eval_vertices : vertices per shape (seeded subset) on which bijectivity and cycles
+        are evaluated (``None``: all); each is the exact per-vertex error, so a subset gives
+        an unbiased estimate of the mean at a fraction of the nearest-neighbour searches.
     n_cycles : 3-cycles sampled per collection for the cycle-consistency metric.
     """
 
@@ -62,6 +68,7 @@ class BenchmarkConfig:
     step: int = 5
     n_samples: int = 1000
     max_gt_points: int | None = 1000
+    max_eval_vertices: int | None = None
     n_cycles: int = 30
     seed: int = 0
     params: dict = field(default_factory=dict)
@@ -130,6 +137,45 @@ def _gt_subset(n_points: int, max_points: int | None, exclude, seed: int) -> np.
     return np.sort(np.random.default_rng(seed).choice(keep, max_points, replace=False))
 
 
+def _eval_rows(n_vertices: int, cap: int | None, seed: int, shape: int) -> np.ndarray:
+    """Vertices of one shape whose bijectivity and cycles are evaluated (sorted)."""
+    if cap is None or n_vertices <= cap:
+        return np.arange(n_vertices)
+    rng = np.random.default_rng([seed, shape])
+    return np.sort(rng.choice(n_vertices, cap, replace=False))
+
+
+def _target_errors(target, jobs, exact: bool) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    """Geodesic errors of every ``(method, images, gt, sym)`` job landing on ``target``.
+
+    One solver per target; its cache holds the fields of the GT points (heat method) or the
+    exact paths (landmarks), shared by every pair and method landing on this shape.
+    """
+    solver = GeodesicSolver(target, cache_bytes=8 * target.n_vertices * 2200)
+    out = []
+    for _, img, gt, sym in jobs:
+        at = np.arange(img.shape[0])
+        e = geodesic_error(target, img, at, gt, solver, exact=exact)
+        es = None if sym is None else geodesic_error(target, img, at, sym, solver, exact=exact)
+        out.append((e, es))
+    return out
+
+
+def _target_errors_all(targets, batches, exact: bool) -> list:
+    """:func:`_target_errors` for each target; exact paths run in one process per core.
+
+    potpourri3d's edge-flip solver holds the GIL (measured: two threads no faster than
+    one), so landmark evaluation uses forked processes; heat-method fields are BLAS-bound
+    and share a per-target cache, so they stay in this process.
+    """
+    workers = min(n_cores(), len(targets))
+    if exact and workers > 1 and "fork" in mp.get_all_start_methods():
+        jobs = [[(None, img, gt, sym) for _, img, gt, sym in b] for b in batches]
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+            return list(pool.map(_target_errors, targets, jobs, [exact] * len(targets)))
+    return [_target_errors(t, b, exact) for t, b in zip(targets, batches, strict=True)]
+
+
 def _evaluate(ds, names, shapes, pairs, results, config, lm_lines) -> dict:
     """Per method: the metric arrays of one collection."""
     out = {m: {"errors": [], "sym_errors": [], "bij": [], "cycle": []} for m in results}
@@ -141,56 +187,75 @@ def _evaluate(ds, names, shapes, pairs, results, config, lm_lines) -> dict:
     by_target: dict[str, list[tuple[str, str]]] = {}
     for a, b in pairs:
         by_target.setdefault(b, []).append((a, b))
-    maps = {m: {} for m in results}
-    # Dense maps are computed once per (method, ordered pair): on large meshes each
-    # p2p call of an embedding result is a full nearest-neighbour search.
+
     dense: dict[tuple[str, int, int], np.ndarray] = {}
 
-    def dense_map(m: str, i: int, j: int) -> np.ndarray:
-        if (m, i, j) not in dense:
-            dense[(m, i, j)] = results[m].p2p(i, j)
-        return dense[(m, i, j)]
+    def image(m: str, i: int, j: int, verts: np.ndarray) -> np.ndarray:
+        """Images on ``S_j`` of the vertices ``verts`` of ``S_i`` under method ``m``.
 
-    for m in results:
-        for a, b in pairs:
-            maps[m][(a, b)] = dense_map(m, idx[a], idx[b])
+        Edge-map results hold dense arrays.  An embedding result computes each dense map
+        once (errors, bijectivity and cycles reuse it) when every vertex is evaluated, and
+        otherwise searches only the rows asked for (on a 28k-vertex shape a dense map is
+        a full nearest-neighbour search).  A missing map raises :class:`KeyError`.
+        """
+        res = results[m]
+        emb = getattr(res, "embeddings", None)
+        if emb is None:
+            return res.p2p(i, j)[verts]
+        if config.max_eval_vertices is not None:
+            return nearest_neighbors(emb[i][verts], emb[j])
+        if (m, i, j) not in dense:
+            dense[(m, i, j)] = res.p2p(i, j)
+        return dense[(m, i, j)][verts]
+
+    def along(m: str, path: list[int], verts: np.ndarray) -> np.ndarray:
+        """Images of ``verts`` of ``S_path[0]`` along the maps of ``path`` (composition)."""
+        for i, j in zip(path[:-1], path[1:], strict=True):
+            uniq, inv = np.unique(verts, return_inverse=True)
+            verts = image(m, i, j, uniq)[inv]
+        return verts
+
     if has_gt:
+        targets, batches = [], []
         for b, group in by_target.items():
-            target = shapes[idx[b]].mesh
-            # One solver per target; its cache holds the fields of the GT points, shared
-            # by every pair and method landing on this shape.
-            solver = GeodesicSolver(target, cache_bytes=8 * target.n_vertices * 2200)
+            jobs = []
             for a, _ in group:
                 ids_a, ids_b = ds.gt_correspondence(a, b)
                 sub = _gt_subset(len(ids_a), config.max_gt_points, lm_lines, config.seed)
-                sym = ds.gt_correspondence(a, b, symmetric=True)[1] if has_sym else None
+                sym = ds.gt_correspondence(a, b, symmetric=True)[1][sub] if has_sym else None
                 for m in results:
-                    p2p = maps[m][(a, b)]
-                    e = geodesic_error(target, p2p, ids_a[sub], ids_b[sub], solver, exact=exact)
-                    out[m]["errors"].append(e)
-                    if sym is not None:
-                        es = geodesic_error(target, p2p, ids_a[sub], sym[sub], solver, exact=exact)
-                        out[m]["sym_errors"].append(es if es.mean() < e.mean() else e)
+                    jobs.append((m, image(m, idx[a], idx[b], ids_a[sub]), ids_b[sub], sym))
+            targets.append(shapes[idx[b]].mesh)
+            batches.append(jobs)
+        for jobs, errs in zip(batches, _target_errors_all(targets, batches, exact), strict=True):
+            for (m, *_), (e, es) in zip(jobs, errs, strict=True):
+                out[m]["errors"].append(e)
+                if es is not None:
+                    out[m]["sym_errors"].append(es if es.mean() < e.mean() else e)
     rng = np.random.default_rng(config.seed)
     n = len(names)
     cycles = [
         tuple(rng.choice(n, 3, replace=False)) for _ in range(config.n_cycles if n > 2 else 0)
+    ]
+    rows = [
+        _eval_rows(s.n_vertices, config.max_eval_vertices, config.seed, t)
+        for t, s in enumerate(shapes)
     ]
     for m in results:
         # A method (or the input) without the reverse map or the cycle's maps is skipped.
         for a, b in pairs:
             i, j = idx[a], idx[b]
             try:
-                back = dense_map(m, j, i)
+                back = along(m, [i, j, i], rows[i])
             except KeyError:
                 continue
-            out[m]["bij"].append(bijectivity_error(shapes[i].mesh, maps[m][(a, b)], back).mean())
+            out[m]["bij"].append(return_error(shapes[i].mesh, rows[i], back).mean())
         for a, b, c in cycles:
             try:
-                cyc = [dense_map(m, a, b), dense_map(m, b, c), dense_map(m, c, a)]
+                loop = along(m, [a, b, c, a], rows[a])
             except KeyError:
                 continue
-            out[m]["cycle"].append(cycle_error(shapes[a].mesh, cyc).mean())
+            out[m]["cycle"].append(return_error(shapes[a].mesh, rows[a], loop).mean())
     return out
 
 
@@ -222,6 +287,7 @@ def run_benchmark(
             "step": config.step,
             "n_samples": config.n_samples,
             "max_gt_points": config.max_gt_points,
+            "max_eval_vertices": config.max_eval_vertices,
             "n_cycles": config.n_cycles,
             "seed": config.seed,
             **config.params,
@@ -361,13 +427,15 @@ def format_table(report: dict) -> str:
     def cell(v, scale=1e3):
         return "–" if v is None else f"{v * scale:.1f}"
 
+    params = report["params"]
+    subset = params.get("max_eval_vertices")
+    on = f" on {subset} seeded vertices per shape" if subset else ""
     lines = [
         f"# {report['dataset']}: init `{report['init']}`",
         "",
-        f"k {report['params']['k_init']} → {report['params']['k_final']} step "
-        f"{report['params']['step']}, {report['params']['n_samples']} samples; errors × 10⁻³ "
-        "(geodesic / √area; bijectivity and cycles Euclidean / √area); "
-        f"{report['versions']['cores']} cores.",
+        f"k {params['k_init']} → {params['k_final']} step {params['step']}, "
+        f"{params['n_samples']} samples; errors × 10⁻³ (geodesic / √area; bijectivity and "
+        f"cycles Euclidean / √area{on}); {report['versions']['cores']} cores.",
         "",
         "| method | error | sym. error | bijectivity | 3-cycle | runtime (s) | s / edge |",
         "|---|---|---|---|---|---|---|",
@@ -463,6 +531,8 @@ def parse_methods(text: str) -> list[str]:
 
 def add_bench_arguments(p) -> None:
     """Options of ``czo bench`` (registered by :mod:`czo.cli`)."""
+    from .methods import METHODS
+
     p.add_argument("dataset", help="folder with a dataset.toml (docs/datasets.md)")
     p.add_argument(
         "--init",
@@ -472,7 +542,7 @@ def add_bench_arguments(p) -> None:
     p.add_argument(
         "--methods",
         default="zoomout,czo,czo-iso",
-        help="comma-separated: zoomout,icp,czo,czo-iso,fn,icsm,fn+zoomout,icsm+zoomout",
+        help="comma-separated: " + ",".join(METHODS),
     )
     p.add_argument(
         "--collection",
@@ -487,6 +557,12 @@ def add_bench_arguments(p) -> None:
         type=int,
         default=1000,
         help="ground-truth points evaluated per pair (0: all)",
+    )
+    p.add_argument(
+        "--eval-vertices",
+        type=int,
+        default=0,
+        help="vertices per shape (seeded subset) for bijectivity and cycles (default 0: all)",
     )
     p.add_argument("--out", required=True, help="folder for results.json, results.md, curves")
 
@@ -506,6 +582,7 @@ def bench_from_args(args, say: Callable[[str], None]) -> Path:
         step=step,
         n_samples=args.samples,
         max_gt_points=args.gt_points or None,
+        max_eval_vertices=args.eval_vertices or None,
     )
     from .methods import make_method
 

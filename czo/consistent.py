@@ -10,9 +10,23 @@ One iteration at dimension ``k``, for a network of point-wise maps ``T_ij`` on e
    one direction only gets its reverse as the transpose, so CZO-iso refines and outputs
    maps in both directions;
 2. consistency-voting weights ``omega`` (:mod:`czo.voting`);
-3. CCLB ``Y_i`` (:mod:`czo.latent`), first ``floor(0.9 k)`` columns;
+3. CCLB ``Y_i`` (:mod:`czo.latent`), first ``floor(0.9 k)`` columns; CZO-iso by default
+   then replaces each ``Y_i`` by its polar factor, the nearest ``Q_i`` with
+   ``Q_i^T Q_i = I`` (see below);
 4. ``Psi_i = Phi_i^k Y_i`` and ``T_ij = NN(Psi_i, Psi_j)`` (Eq. 5) on the samples;
 5. next ``k``.
+
+Orthonormalisation (``orthonormalize``, default on for CZO-iso only).  Theorem 5.1 makes
+Eq. (5) the optimum of problem (P_single) under the CZO-iso restriction, where its proof
+shows ``Y_i^T Y_i = I`` for every shape.  The computed CCLB satisfies this only
+approximately (only the sum ``sum_i Y_i^T Y_i = n I`` is imposed), and shapes whose ``Y_i``
+has unequal singular values get a stretched embedding, which biases the nearest-neighbour
+step.  Projecting each ``Y_i`` on the constraint (the polar factor, equivariant under a common
+rotation, so independent of the canonicalisation) keeps ``sum_i Q_i^T Q_i = n I``.  Measured
+(docs/benchmarks.md): on TOSCA_r it lowers CZO-iso's error 28.8 -> 27.1 and bijectivity
+9.8 -> 8.9 (x 1e-3), on SHREC'07 fourleg bijectivity 37.4 -> 18.6; on SHREC'07 human it is
+slightly worse (error 42.6 -> 44.8).  ``orthonormalize=False`` is Algorithm 1 as printed
+(method ``"czo-iso-literal"`` of :mod:`czo.methods`).
 
 After the last ``k`` the result keeps the dense embeddings ``Psi_i`` (``n_i x m``), from
 which the map between ANY two shapes follows by Eq. (5) (:meth:`CZOResult.p2p`).
@@ -29,7 +43,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .knn import mutual_nearest_neighbors, nearest_neighbors
-from .latent import cclb
+from .latent import cclb, orthonormalize_columns
 from .network import MapNetwork, NetworkError, Shape, run_tasks, shape_index
 from .voting import voting_weights
 from .zoomout import dimension_schedule
@@ -54,7 +68,8 @@ class CZOResult:
     ----------
     names : shape names, in network order
     embeddings : per shape ``(n_i, m)`` dense ``Psi_i = Phi_i Y_i``
-    cclb : per shape ``(k, m)`` canonical consistent latent basis ``Y_i``
+    cclb : per shape ``(k, m)`` latent basis ``Y_i`` of the embeddings: the canonical
+        consistent latent basis, orthonormalised per shape when ``params["orthonormalize"]``
     history : one :class:`IterationRecord` per dimension
     params : the parameters used
     """
@@ -111,6 +126,9 @@ class ConsistentZoomOut:
         near-isometric collections, 30 -> 80 step 2 for heterogeneous ones).
     iso : CZO-iso (step 1 of Algorithm 1) when True, plain CZO when False.
     latent_fraction : fraction of the CCLB kept (paper: 0.9).
+    orthonormalize : replace each ``Y_i`` by its polar factor (``Y_i^T Y_i = I``, as in
+        the proof of Theorem 5.1) before the nearest-neighbour step.  ``None`` (default):
+        on for CZO-iso, off for CZO.  ``False`` with ``iso=True`` is Algorithm 1 as printed.
     weighting : ``"voting"`` (paper) or ``"uniform"`` (all weights 1).
     max_cycles_per_edge : bound on the 3-cycles sampled per edge for voting (``None``: all).
     dense_max : largest ``n k`` for a dense eigensolver in the latent basis step.
@@ -134,6 +152,7 @@ class ConsistentZoomOut:
         step: int = 5,
         iso: bool = True,
         latent_fraction: float = 0.9,
+        orthonormalize: bool | None = None,
         weighting: str = "voting",
         max_cycles_per_edge: int | None = 50,
         dense_max: int = 2000,
@@ -149,6 +168,7 @@ class ConsistentZoomOut:
         self.k_init, self.k_final, self.step = k_init, k_final, step
         self.iso = iso
         self.latent_fraction = latent_fraction
+        self.orthonormalize = iso if orthonormalize is None else bool(orthonormalize)
         self.weighting = weighting
         self.max_cycles_per_edge = max_cycles_per_edge
         self.dense_max = dense_max
@@ -163,6 +183,7 @@ class ConsistentZoomOut:
             "step": self.step,
             "iso": self.iso,
             "latent_fraction": self.latent_fraction,
+            "orthonormalize": self.orthonormalize,
             "weighting": self.weighting,
             "max_cycles_per_edge": self.max_cycles_per_edge,
             "seed": self.seed,
@@ -226,6 +247,8 @@ class ConsistentZoomOut:
                 fraction=self.latent_fraction,
                 dense_max=self.dense_max,
             )
+            if self.orthonormalize:
+                Ys = [orthonormalize_columns(Y) for Y in Ys]
             secs["cclb"] = time.perf_counter() - t0
             if t + 1 < len(self.ks):
                 t0 = time.perf_counter()

@@ -18,7 +18,9 @@ Algorithm (:func:`extend_result`), for ``k`` in the schedule ``k_init, ..., K`` 
 2. unless ``k = K``: new maps ``T_new,j = NN(Psi_new, Psi_j)`` and ``T_j,new`` (Eq. 5) on the
    samples, against every shape of the collection, not just the given neighbours.
 
-The first step at ``k_init`` uses the given maps.  The leading columns ``Psi_j[:, :m_k]``
+The first step at ``k_init`` uses the given maps.  When the collection's latent bases were
+orthonormalised (``params["orthonormalize"]``, the CZO-iso default), the final ``Y_new`` is
+too, so every shape obeys the same constraint ``Y^T Y = I``.  The leading columns ``Psi_j[:, :m_k]``
 stand in for the CCLB at dimension ``k``: the CCLB columns are ordered by ascending
 limit-shape eigenvalue, so the first ``m_k`` of them live almost entirely in the first ``k``
 eigenfunctions of ``S_j``: measured, ``||Y_j[:k, :m_k]||^2 / ||Y_j[:, :m_k]||^2`` is at least
@@ -43,6 +45,7 @@ import numpy as np
 
 from .consistent import CZOResult, IterationRecord
 from .knn import nearest_neighbors
+from .latent import orthonormalize_columns
 from .maps import check_p2p
 from .network import NetworkError, Shape
 from .zoomout import dimension_schedule
@@ -144,6 +147,8 @@ def extend_result(
                 back = s_new[nearest_neighbors(emb_j, emb, n_jobs=1)]
                 pairs[j] = [(s_new, fwd), (back, samples[j])]
         history.append(IterationRecord(k, {}, {"extend": time.perf_counter() - t0}))
+    if result.params.get("orthonormalize"):
+        y = orthonormalize_columns(y)
     params = dict(result.params)
     params["extended"] = [*params.get("extended", []), new.name]
     return CZOResult(

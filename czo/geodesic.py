@@ -63,6 +63,7 @@ class GeodesicSolver:
         self._cache_rows = int(cache_bytes) // (8 * self.n_vertices)
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._flip = None  # edge-flip solver for exact_pairwise, built on first use
+        self._exact: dict[tuple[int, int], float] = {}  # its distances, by vertex pair
 
     def __repr__(self) -> str:
         return f"GeodesicSolver(mesh={self.mesh.name!r}, n_vertices={self.n_vertices})"
@@ -146,9 +147,15 @@ class GeodesicSolver:
             )
         out = np.zeros(a_ids.shape[0])
         for t, (a, b) in enumerate(zip(a_ids.tolist(), b_ids.tolist(), strict=True)):
-            if a != b:
-                path = self._flip.find_geodesic_path(v_start=a, v_end=b)
-                out[t] = np.linalg.norm(np.diff(path, axis=0), axis=1).sum()
+            if a == b:
+                continue
+            # Consistent maps send many sources to the same vertex: each path is found once.
+            key = (a, b) if a < b else (b, a)
+            d = self._exact.get(key)
+            if d is None:
+                path = self._flip.find_geodesic_path(v_start=key[0], v_end=key[1])
+                d = self._exact[key] = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+            out[t] = d
         return out
 
     @property

@@ -27,7 +27,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from threadpoolctl import threadpool_limits
 
-__all__ = ["latent_block_matrix", "latent_bases", "canonicalize", "cclb"]
+__all__ = ["latent_block_matrix", "latent_bases", "canonicalize", "cclb", "orthonormalize_columns"]
 
 
 def latent_block_matrix(
@@ -179,3 +179,20 @@ def cclb(
     Ys = canonicalize(Ys, [lam[:k] for lam in evals])
     m = max(1, int(np.floor(fraction * k)))
     return [Y[:, :m] for Y in Ys]
+
+
+def orthonormalize_columns(Y: np.ndarray) -> np.ndarray:
+    """Nearest matrix with orthonormal columns (polar factor ``U V^T`` of ``Y = U S V^T``).
+
+    Parameters
+    ----------
+    Y : ``(k, m)`` with ``m <= k``.
+
+    Returns
+    -------
+    Q : ``(k, m)`` with ``Q^T Q = I``, minimising ``||Q - Y||_F``.  Equivariant under a
+        common rotation of the columns (``Q(Y R) = Q(Y) R``), so distances between the
+        embeddings ``Phi_i Q_i`` do not depend on the canonicalisation.
+    """
+    U, _, Vt = np.linalg.svd(Y, full_matrices=False)
+    return U @ Vt

@@ -9,7 +9,10 @@ name                    estimator                                       ignores
 ``"czo"``               :class:`czo.consistent.ConsistentZoomOut`,
                         ``iso=False``
 ``"czo-iso"``           :class:`czo.consistent.ConsistentZoomOut`,
-                        ``iso=True``
+                        ``iso=True`` (orthonormalised latent bases)
+``"czo-iso-literal"``   :class:`czo.consistent.ConsistentZoomOut`,
+                        ``iso=True, orthonormalize=False``
+                        (Algorithm 1 as printed)
 ``"fn"``                :class:`czo.baselines.FunctionalMapNetwork`     ``k_init``,
                         (fixed ``k``, default 30)                       ``k_final``, ``step``,
                                                                         ``seed``
@@ -99,6 +102,11 @@ METHODS: dict[str, MethodSpec] = {
     "czo": MethodSpec(ConsistentZoomOut, fixed={"iso": False}, description="Consistent ZoomOut"),
     "czo-iso": MethodSpec(
         ConsistentZoomOut, fixed={"iso": True}, description="Consistent ZoomOut-iso"
+    ),
+    "czo-iso-literal": MethodSpec(
+        ConsistentZoomOut,
+        fixed={"iso": True, "orthonormalize": False},
+        description="Consistent ZoomOut-iso exactly as Algorithm 1 (no orthonormalisation)",
     ),
     "fn": MethodSpec(
         FunctionalMapNetwork,

@@ -31,6 +31,7 @@ __all__ = [
     "bijectivity_error",
     "compose_cycle",
     "cycle_error",
+    "return_error",
     "cumulative_curve",
 ]
 
@@ -262,8 +263,34 @@ def cycle_error(start: Mesh, maps_along_cycle: Sequence[np.ndarray]) -> np.ndarr
         )
     loop = compose_cycle(maps_along_cycle)
     _check_indices(loop, start.n_vertices, f"last map of the cycle back to {sname}")
+    return return_error(start, np.arange(start.n_vertices), loop)
+
+
+def return_error(start: Mesh, vertices: np.ndarray, returned: np.ndarray) -> np.ndarray:
+    """Distance from each vertex to where a round trip brought it back, per ``sqrt(area)``.
+
+    Parameters
+    ----------
+    start : mesh ``S_1``.
+    vertices : ndarray, shape (p,), int, vertices of ``S_1``.
+    returned : ndarray, shape (p,), int, vertex of ``S_1`` each one came back to (e.g.
+        ``T_21(T_12(p))`` for bijectivity).
+
+    Returns
+    -------
+    errors : ndarray, shape (p,), float64, ``||x_p - x_returned|| / sqrt(area(S_1))``.
+    """
+    sname = _name(start, "start shape")
+    vertices = _check_indices(vertices, start.n_vertices, f"vertices of {sname}")
+    returned = _check_indices(
+        returned,
+        start.n_vertices,
+        f"round trip back to {sname}",
+        length=vertices.shape[0],
+        length_of="one per vertex",
+    )
     x = start.vertices
-    return np.linalg.norm(x - x[loop], axis=1) / np.sqrt(start.area)
+    return np.linalg.norm(x[vertices] - x[returned], axis=1) / np.sqrt(start.area)
 
 
 def cumulative_curve(

@@ -80,7 +80,14 @@ def _solve(mesh: Mesh, k: int, kind: str) -> Basis:
     # The shift scales with the spectrum so it stays "small" for any mesh scale.
     sigma = -1e-3 * float(L.diagonal().mean() / mass.mean())
     v0 = np.random.default_rng(0).standard_normal(n)
-    evals, evecs = sla.eigsh(L.tocsc(), k=k, M=M.tocsc(), sigma=sigma, which="LM", v0=v0)
+    try:
+        evals, evecs = sla.eigsh(L.tocsc(), k=k, M=M.tocsc(), sigma=sigma, which="LM", v0=v0)
+    except (sla.ArpackError, sla.ArpackNoConvergence, RuntimeError) as exc:
+        # A singular shifted operator or a stalled Lanczos run: name the mesh, not ARPACK.
+        hint = " (try the robust Laplacian)" if kind == "cotan" else ""
+        raise ValueError(
+            f"{mesh.name or 'mesh'}: the eigensolver failed on its {kind} Laplacian{hint}: {exc}"
+        ) from exc
     order = np.argsort(evals)
     evals, evecs = evals[order], evecs[:, order]
     # Fix the sign of each eigenvector so results do not depend on ARPACK internals.

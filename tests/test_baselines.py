@@ -217,6 +217,7 @@ def test_make_method_names_and_parameters():
         "icp",
         "czo",
         "czo-iso",
+        "czo-iso-literal",
         "fn",
         "icsm",
         "fn+zoomout",
@@ -227,6 +228,7 @@ def test_make_method_names_and_parameters():
         "icp": SpectralICP,
         "czo": ConsistentZoomOut,
         "czo-iso": ConsistentZoomOut,
+        "czo-iso-literal": ConsistentZoomOut,
         "fn": FunctionalMapNetwork,
         "icsm": ICSM,
         "fn+zoomout": FNZoomOut,
@@ -236,6 +238,10 @@ def test_make_method_names_and_parameters():
     for name, cls in kinds.items():
         assert type(make_method(name, **common)) is cls
     assert make_method("czo").iso is False and make_method("czo-iso").iso is True
+    # CZO-iso orthonormalises its latent bases by default; the literal variant does not.
+    assert not make_method("czo").orthonormalize and make_method("czo-iso").orthonormalize
+    literal = make_method("czo-iso-literal")
+    assert literal.iso and not literal.orthonormalize
     assert make_method("czo", **common).get_params()["k_final"] == 60
     assert make_method("icp", **common).k == 60
     assert make_method("icp", k=40, k_final=60).k == 40

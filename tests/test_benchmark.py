@@ -68,3 +68,27 @@ def test_unknown_init_and_collection(dataset):
         run_benchmark(
             dataset, BenchmarkConfig(init="noisy", methods=["zoomout"], collections=["x"])
         )
+
+
+def test_vertex_subset_estimates_bijectivity_and_cycles(dataset):
+    config = dict(
+        init="noisy",
+        methods=["czo-iso"],
+        k_init=10,
+        k_final=30,
+        step=10,
+        n_samples=400,
+        max_gt_points=100,
+        n_cycles=5,
+    )
+    full = run_benchmark(dataset, BenchmarkConfig(**config))
+    part = run_benchmark(dataset, BenchmarkConfig(**config, max_eval_vertices=500))
+    (f,) = full["collections"].values()
+    (p,) = part["collections"].values()
+    f, p = f["methods"]["czo-iso"], p["methods"]["czo-iso"]
+    assert part["params"]["max_eval_vertices"] == 500
+    assert p["error"] == f["error"]  # ground-truth points do not depend on the subset
+    # A third of the vertices: the same mean up to sampling noise.
+    for key in ("bijectivity", "cycle"):
+        assert f[key] > 0
+        assert abs(p[key] - f[key]) < 0.25 * f[key]

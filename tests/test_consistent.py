@@ -111,6 +111,15 @@ def test_cclb_constraints_and_history(refined):
     stacked = np.vstack(res.cclb)
     # Y^T Y = n I holds for the full latent basis; the CCLB keeps orthogonal columns of it.
     np.testing.assert_allclose(stacked.T @ stacked, N_SHAPES * np.eye(m), atol=1e-8)
+    # CZO-iso orthonormalises each shape's block (Theorem 5.1); plain CZO keeps the CCLB.
+    assert res.params["orthonormalize"]
+    for Y in res.cclb:
+        np.testing.assert_allclose(Y.T @ Y, np.eye(m), atol=1e-8)
+    plain = results[False]
+    assert not plain.params["orthonormalize"]
+    stacked = np.vstack(plain.cclb)
+    np.testing.assert_allclose(stacked.T @ stacked, N_SHAPES * np.eye(m), atol=1e-8)
+    assert max(np.abs(Y.T @ Y - np.eye(m)).max() for Y in plain.cclb) > 1e-3
     assert [r.k for r in res.history] == list(range(10, 51, 5))
     assert set(res.history[-1].seconds) >= {"encode", "voting", "cclb"}
     assert all(0 < w <= 1 for w in res.history[-1].weights.values())

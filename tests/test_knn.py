@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from czo.knn import nearest_neighbors
+from czo.knn import mutual_nearest_neighbors, nearest_neighbors
 from czo.spectral import compute_basis
 from tests.conftest import sphere_mesh
 
@@ -18,6 +18,17 @@ def test_matches_brute_force_across_tiles(n_jobs):
     X = rng.standard_normal((2500, 40))
     Y = rng.standard_normal((4200, 40))
     np.testing.assert_array_equal(nearest_neighbors(X, Y, n_jobs=n_jobs), brute(X, Y))
+
+
+def test_mutual_matches_brute_force_both_ways():
+    rng = np.random.default_rng(5)
+    X = rng.standard_normal((1000, 30))
+    Y = rng.standard_normal((1200, 30))
+    x_to_y, y_to_x = mutual_nearest_neighbors(X, Y)
+    np.testing.assert_array_equal(x_to_y, brute(X, Y))
+    np.testing.assert_array_equal(y_to_x, brute(Y, X))
+    with pytest.raises(ValueError, match="differ"):
+        mutual_nearest_neighbors(X, Y[:, :5])
 
 
 def test_distances_and_float32():

@@ -18,6 +18,7 @@ from czo.metrics import (
     cumulative_curve,
     cycle_error,
     geodesic_error,
+    return_error,
     symmetric_geodesic_error,
 )
 
@@ -276,3 +277,19 @@ def test_real_tosca_initial_map_error():
     # Noisy WKS maps (README: mean error about 0.1 over the set); orientation-preserving.
     assert 0.01 < res.direct.mean() < 0.2
     assert not res.used_mirrored and res.mirrored.mean() > res.direct.mean()
+
+
+def test_return_error_on_chosen_vertices(triangle):
+    # Vertices 2 and 0 came back to 0 and 0: distances 4 and 0 on the 3-4-5 triangle.
+    np.testing.assert_allclose(
+        return_error(triangle, np.array([2, 0]), np.array([0, 0])), np.array([4.0, 0.0]) / 6**0.5
+    )
+    # On every vertex it is the cycle error of the composed loop.
+    two = [np.array([1, 2, 0]), np.array([0, 1, 2])]
+    np.testing.assert_array_equal(
+        return_error(triangle, np.arange(3), compose_cycle(two)), cycle_error(triangle, two)
+    )
+    with pytest.raises(ValueError, match="round trip back to tri: has 1 entries, expected 2"):
+        return_error(triangle, np.array([0, 1]), np.array([0]))
+    with pytest.raises(ValueError, match="vertices of tri: values out of range"):
+        return_error(triangle, np.array([0, 3]), np.array([0, 0]))

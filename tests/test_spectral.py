@@ -67,3 +67,17 @@ def test_real_mesh_basis(data_dir):
     np.testing.assert_allclose(G, np.eye(100), atol=1e-8)
     # Weyl's law: lambda_k ~ 4 pi k / area for a unit-area surface.
     assert 0.5 < basis.evals[99] / (4 * np.pi * 99) < 2.0
+
+
+def test_eigensolver_failure_names_the_mesh(monkeypatch):
+    import dataclasses
+
+    import scipy.sparse.linalg as sla
+
+    def stalled(*args, **kwargs):
+        raise sla.ArpackNoConvergence("ARPACK error -1: No convergence", np.zeros(0), None)
+
+    monkeypatch.setattr("czo.spectral.sla.eigsh", stalled)
+    mesh = dataclasses.replace(sphere_mesh(500), name="stalled_sphere")
+    with pytest.raises(ValueError, match="stalled_sphere: the eigensolver failed.*robust"):
+        compute_basis(mesh, 10, cache=False)

@@ -256,6 +256,10 @@ def test_template_correspondence(coll):
     assert gap.max() < 2.0 * _mean_edge(coll.meshes[2])
     # Evenly spread: the 300 points land on (almost) distinct vertices.
     assert np.unique(template[0]).size >= 298
+    # The smallest template allowed works; fewer points are refused with a clear message.
+    assert all(t.shape == (10,) for t in coll.template_correspondence(10))
+    with pytest.raises(ValueError, match="n_points must be >= 10"):
+        coll.template_correspondence(5)
 
 
 def test_write_collection_round_trip(tmp_path):

@@ -2,7 +2,13 @@ import numpy as np
 import pytest
 from scipy.stats import ortho_group
 
-from czo.latent import canonicalize, cclb, latent_bases, latent_block_matrix
+from czo.latent import (
+    canonicalize,
+    cclb,
+    latent_bases,
+    latent_block_matrix,
+    orthonormalize_columns,
+)
 from czo.voting import three_cycles, voting_weights
 
 
@@ -107,3 +113,20 @@ def test_edges_outside_cycles_keep_a_neutral_weight():
     assert w[(0, 1)] < 0.05
     # Most LP distances are 0 here: the consistent edges keep weight 1, nothing collapses.
     assert all(w[e] == pytest.approx(1.0) for e in ((1, 2), (2, 0), (2, 1)))
+
+
+def test_orthonormalize_columns_is_the_nearest_orthonormal_matrix():
+    rng = np.random.default_rng(4)
+    Y = rng.standard_normal((12, 9))
+    Q = orthonormalize_columns(Y)
+    np.testing.assert_allclose(Q.T @ Q, np.eye(9), atol=1e-12)
+    # Closer to Y than other orthonormal matrices: the QR factor and random rotations of Q.
+    best = np.linalg.norm(Q - Y)
+    assert best < np.linalg.norm(np.linalg.qr(Y)[0] - Y)
+    for _ in range(20):
+        R = np.linalg.qr(np.eye(9) + 0.1 * rng.standard_normal((9, 9)))[0]
+        assert best <= np.linalg.norm(Q @ R - Y) + 1e-12
+    # Equivariant under a common rotation of the columns, and the identity on Q itself.
+    R = np.linalg.qr(rng.standard_normal((9, 9)))[0]
+    np.testing.assert_allclose(orthonormalize_columns(Y @ R), Q @ R, atol=1e-12)
+    np.testing.assert_allclose(orthonormalize_columns(Q), Q, atol=1e-12)

@@ -365,8 +365,9 @@ class SyntheticCollection:
         point; the points are evenly spaced over the surface (blue noise fixed by ``seed``), so
         two entries rarely share a vertex.
         """
-        if n_points < 4:
-            raise ValueError(f"n_points must be >= 4, got {n_points}")
+        # Fewer points can all fall on one side of the elongated body; Qhull then fails.
+        if n_points < 10:
+            raise ValueError(f"n_points must be >= 10, got {n_points}")
         rng = np.random.default_rng([self.seed, _TEMPLATE_STREAM])
         u = _relaxed_triangulation(rng, n_points)[0]
         return [self._nearest(j, u) for j in range(len(self.meshes))]
