@@ -170,9 +170,8 @@ def _target_errors_all(targets, batches, exact: bool) -> list:
     """
     workers = min(n_cores(), len(targets))
     if exact and workers > 1 and "fork" in mp.get_all_start_methods():
-        jobs = [[(None, img, gt, sym) for _, img, gt, sym in b] for b in batches]
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
-            return list(pool.map(_target_errors, targets, jobs, [exact] * len(targets)))
+            return list(pool.map(_target_errors, targets, batches, [exact] * len(targets)))
     return [_target_errors(t, b, exact) for t, b in zip(targets, batches, strict=True)]
 
 

@@ -20,12 +20,12 @@ Algorithm (:func:`extend_result`), for ``k`` in the schedule ``k_init, ..., K`` 
 
 The first step at ``k_init`` uses the given maps.  When the collection's latent bases were
 orthonormalised (``params["orthonormalize"]``, the CZO-iso default), the final ``Y_new`` is
-too, so every shape obeys the same constraint ``Y^T Y = I``.  The leading columns ``Psi_j[:, :m_k]``
-stand in for the CCLB at dimension ``k``: the CCLB columns are ordered by ascending
-limit-shape eigenvalue, so the first ``m_k`` of them live almost entirely in the first ``k``
-eigenfunctions of ``S_j``: measured, ``||Y_j[:k, :m_k]||^2 / ||Y_j[:, :m_k]||^2`` is at least
-0.968 (mean 0.99) for every shape and ``k`` in 10..80 on the camel collection (``K = 100``),
-at least 0.991 on the generated one.
+too, so every shape obeys the same constraint ``Y^T Y = I``.  The leading columns
+``Psi_j[:, :m_k]`` stand in for the CCLB at dimension ``k``: the CCLB columns are ordered
+by ascending limit-shape eigenvalue, so the first ``m_k`` of them live almost entirely in
+the first ``k`` eigenfunctions of ``S_j``: measured, ``||Y_j[:k, :m_k]||^2 /
+||Y_j[:, :m_k]||^2`` is at least 0.968 (mean 0.99) for every shape and ``k`` in 10..80 on
+the camel collection (``K = 100``), at least 0.991 on the generated one.
 
 Measured on the generated collection (8 shapes x 2000 vertices, ``k`` 10 -> 50; new shape
 linked both ways to 3 shapes; mean Euclidean error of the new shape's maps to and from all

@@ -17,7 +17,6 @@ ordered by ascending ``Lambda``.
 
 from __future__ import annotations
 
-import os
 import warnings
 from collections.abc import Mapping, Sequence
 
@@ -26,6 +25,8 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from threadpoolctl import threadpool_limits
+
+from .network import n_cores
 
 __all__ = ["latent_block_matrix", "latent_bases", "canonicalize", "cclb", "orthonormalize_columns"]
 
@@ -96,7 +97,7 @@ def latent_bases(
     v0 = np.random.default_rng(0).standard_normal(N)
     # Large factorisations are one big BLAS call each: use every core for them, even when
     # the caller limited BLAS to one thread for its many small products.
-    with threadpool_limits(_cores()):
+    with threadpool_limits(n_cores()):
         if N <= chol_max:
             vals, vecs = _chol_lobpcg(fmaps, weights, n_shapes, k, m, v0)
         else:
@@ -137,10 +138,6 @@ def _chol_lobpcg(fmaps, weights, n_shapes: int, k: int, m: int, v0: np.ndarray):
         return vals, vecs
     vals, vecs = spla.eigsh(inv, k=m, which="LM", v0=v0)
     return 1.0 / vals - eps, vecs
-
-
-def _cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
 def _split(Y: np.ndarray, n_shapes: int, k: int) -> list[np.ndarray]:

@@ -92,3 +92,24 @@ def test_vertex_subset_estimates_bijectivity_and_cycles(dataset):
     for key in ("bijectivity", "cycle"):
         assert f[key] > 0
         assert abs(p[key] - f[key]) < 0.25 * f[key]
+
+
+def test_exact_landmark_errors_in_processes_equal_serial():
+    from czo.benchmark import _target_errors, _target_errors_all
+
+    coll = make_collection(3, 600, seed=4)
+    rng = np.random.default_rng(1)
+    targets, batches = [], []
+    for mesh in coll.meshes:
+        n = mesh.n_vertices
+        jobs = [("m", rng.integers(0, n, 8), rng.integers(0, n, 8), None) for _ in range(3)]
+        targets.append(mesh)
+        batches.append(jobs)
+    # One process per core over the targets (the exact solver holds the GIL).
+    pooled = _target_errors_all(targets, batches, exact=True)
+    serial = [_target_errors(t, b, True) for t, b in zip(targets, batches, strict=True)]
+    for got, want in zip(pooled, serial, strict=True):
+        for (e, es), (e0, es0) in zip(got, want, strict=True):
+            assert es is None and es0 is None
+            assert e.shape == (8,) and (e > 0).any()
+            np.testing.assert_array_equal(e, e0)
