@@ -9,8 +9,8 @@ objective gives ``tr(Y^T W Y)`` with the block matrix ``W`` (``nk x nk``)::
 
 which is Eq. (12) when the edge set and weights are symmetric.  ``Y`` is ``sqrt(n)`` times
 the eigenvectors of the ``m`` smallest eigenvalues: dense ``eigh`` up to ``nk <= dense_max``,
-shift-invert Lanczos (``eigsh``) on a dense Cholesky factor up to ``chol_max``, on a sparse
-LU factor beyond.  The canonicalisation of [HAGO19] diagonalises
+LOBPCG preconditioned by a dense Cholesky factor up to ``chol_max``, shift-invert Lanczos
+(``eigsh``) on a sparse LU factor beyond.  The canonicalisation of [HAGO19] diagonalises
 ``E = sum_i Y_i^T Lambda_i Y_i`` (``E U = U Lambda``) and returns ``Y_i U``, columns
 ordered by ascending ``Lambda``.
 """
@@ -31,15 +31,8 @@ from .network import n_cores
 __all__ = ["latent_block_matrix", "latent_bases", "canonicalize", "cclb", "orthonormalize_columns"]
 
 
-def latent_block_matrix(
-    fmaps: Mapping[tuple[int, int], np.ndarray],
-    weights: Mapping[tuple[int, int], float],
-    n_shapes: int,
-    k: int,
-    *,
-    sparse: bool = False,
-) -> np.ndarray | sp.csr_matrix:
-    """The ``(n k, n k)`` matrix ``W`` of the module docstring (symmetric PSD)."""
+def _blocks(fmaps, weights, n_shapes: int, k: int):
+    """Diagonal blocks ``(n, k, k)`` and off-diagonal blocks ``{(i, j): (k, k)}`` of ``W``."""
     diag = np.zeros((n_shapes, k, k))
     off: dict[tuple[int, int], np.ndarray] = {}
     eye = np.eye(k)
@@ -50,19 +43,62 @@ def latent_block_matrix(
         # Block (i, j) gets -w C_ij^T; its transpose (j, i) gets -w C_ij.
         off[(i, j)] = off.get((i, j), 0) - w * C.T
         off[(j, i)] = off.get((j, i), 0) - w * C
+    return diag, off
+
+
+def latent_block_matrix(
+    fmaps: Mapping[tuple[int, int], np.ndarray],
+    weights: Mapping[tuple[int, int], float],
+    n_shapes: int,
+    k: int,
+    *,
+    sparse: bool = False,
+) -> np.ndarray | sp.csr_matrix:
+    """The ``(n k, n k)`` matrix ``W`` of the module docstring (symmetric PSD)."""
+    diag, off = _blocks(fmaps, weights, n_shapes, k)
     if not sparse:
-        W = np.zeros((n_shapes * k, n_shapes * k))
-        for i in range(n_shapes):
-            W[i * k : (i + 1) * k, i * k : (i + 1) * k] = diag[i]
-        for (i, j), B in off.items():
-            W[i * k : (i + 1) * k, j * k : (j + 1) * k] += B
-        return W
+        return _dense(diag, off)
     blocks = [[None] * n_shapes for _ in range(n_shapes)]
     for i in range(n_shapes):
         blocks[i][i] = sp.csr_matrix(diag[i])
     for (i, j), B in off.items():
         blocks[i][j] = sp.csr_matrix(B)
     return sp.bmat(blocks, format="csr")
+
+
+def _dense(diag: np.ndarray, off: Mapping[tuple[int, int], np.ndarray]) -> np.ndarray:
+    n_shapes, k, _ = diag.shape
+    W = np.zeros((n_shapes * k, n_shapes * k))
+    for i in range(n_shapes):
+        W[i * k : (i + 1) * k, i * k : (i + 1) * k] = diag[i]
+    for (i, j), B in off.items():
+        W[i * k : (i + 1) * k, j * k : (j + 1) * k] += B
+    return W
+
+
+class _BlockProduct:
+    """``X -> W X`` from the blocks: one batched GEMM over the edges instead of a sparse
+    product (measured at ``N = 10^4``, 110 columns, one thread: 0.14 s for CSR, 0.06 s here)."""
+
+    def __init__(self, diag: np.ndarray, off: Mapping[tuple[int, int], np.ndarray]) -> None:
+        self.diag = diag
+        n_shapes, k, _ = diag.shape
+        pairs = sorted(off)
+        self.cols = np.array([j for _, j in pairs], dtype=np.int64)
+        self.blocks = np.stack([off[e] for e in pairs])
+        rows = np.array([i for i, _ in pairs], dtype=np.int64)
+        self.scatter = sp.csr_matrix(
+            (np.ones(len(pairs)), (rows, np.arange(len(pairs)))), shape=(n_shapes, len(pairs))
+        )
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X)
+        n_shapes, k, _ = self.diag.shape
+        X3 = X.reshape(n_shapes, k, -1)
+        out = np.matmul(self.diag, X3)
+        prod = np.matmul(self.blocks, X3[self.cols])
+        out += (self.scatter @ prod.reshape(len(prod), -1)).reshape(out.shape)
+        return out.reshape(X.shape)
 
 
 def latent_bases(
@@ -83,7 +119,7 @@ def latent_bases(
     weights : ``{(i, j): omega_ij}``.
     m : number of latent functions (default ``k``).
     dense_max : largest ``n k`` solved with dense ``eigh``.
-    chol_max : largest ``n k`` solved by shift-invert Lanczos on a dense Cholesky factor
+    chol_max : largest ``n k`` solved by LOBPCG preconditioned with a dense Cholesky factor
         (memory ``8 (n k)^2`` bytes: 2 GB at 16,000); beyond it sparse shift-invert ``eigsh``.
     """
     m = k if m is None else m
@@ -113,29 +149,39 @@ def _chol_lobpcg(fmaps, weights, n_shapes: int, k: int, m: int, v0: np.ndarray):
 
     A dense Cholesky factor (``N^3 / 3`` flops) beats sparse LU here: the shape graph is an
     expander, so sparse factors fill in (measured at ``N = 10^4``: LU 17-30 s, Cholesky 10 s).
-    LOBPCG preconditioned by the exact inverse then converged in ~10 block iterations on a
-    synthetic network (8 s, against 30 s for Lanczos with one solve per step); products
-    with ``W`` use its sparse form.  If LOBPCG has not converged after 60 iterations,
-    shift-invert Lanczos on the same factor finishes the job.
+    LOBPCG is preconditioned by the exact inverse; products with ``W`` go block by block.
+    On noisy networks the spectrum has no gap at ``m`` (FAUST_r, ``N = 10^4``: the 100th and
+    101st eigenvalues differ by 3 %), so the block carries 10 % extra vectors and LOBPCG runs
+    in short rounds that stop as soon as the wanted ``m`` have converged (it cannot stop on a
+    subset itself).  With the block products below, the solve at ``N = 10^4`` (FAUST_r,
+    ``k = 100``) went from 18.8 to 12.1 s, and CZO-iso's latent step there from 153 to 92 s.
+    If they have not converged after 64 iterations, shift-invert Lanczos on the same factor
+    finishes the job.
     """
     N = n_shapes * k
-    Ws = latent_block_matrix(fmaps, weights, n_shapes, k, sparse=True)
-    W = Ws.toarray()
-    eps = 1e-6 * float(np.abs(Ws.diagonal()).mean() or 1.0)
+    diag, off = _blocks(fmaps, weights, n_shapes, k)
+    scale = float(np.abs(np.einsum("ijj->ij", diag)).mean() or 1.0)
+    eps = 1e-6 * scale
+    W = _dense(diag, off)
     W[np.diag_indices(N)] += eps
     factor = sla.cho_factor(W, lower=True, overwrite_a=True, check_finite=False)
+    product = _BlockProduct(diag, off)
+    Ws = spla.LinearOperator((N, N), matvec=product, matmat=product, dtype=float)
 
     def solve(x: np.ndarray) -> np.ndarray:
         return sla.cho_solve(factor, x, check_finite=False)
 
     inv = spla.LinearOperator((N, N), matvec=solve, matmat=solve, dtype=float)
-    X = np.random.default_rng(0).standard_normal((N, m))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # convergence is checked below
-        vals, vecs = spla.lobpcg(Ws, X, M=inv, largest=False, tol=1e-8, maxiter=60)
-    resid = np.linalg.norm(Ws @ vecs - vecs * vals, axis=0).max()
-    if resid <= 1e-6 * float(np.abs(Ws.diagonal()).mean() or 1.0):
-        return vals, vecs
+    X = np.random.default_rng(0).standard_normal((N, min(m + max(8, m // 10), N)))
+    for _ in range(8):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # convergence is checked below
+            vals, X = spla.lobpcg(Ws, X, M=inv, largest=False, tol=1e-9 * scale, maxiter=8)
+        order = np.argsort(vals)
+        vals, X = vals[order], X[:, order]
+        resid = np.linalg.norm(Ws @ X[:, :m] - X[:, :m] * vals[:m], axis=0).max()
+        if resid <= 1e-6 * scale:
+            return vals[:m], X[:, :m]
     vals, vecs = spla.eigsh(inv, k=m, which="LM", v0=v0)
     return 1.0 / vals - eps, vecs
 

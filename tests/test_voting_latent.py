@@ -76,6 +76,29 @@ def test_latent_bases_of_a_consistent_network():
             np.testing.assert_allclose(C @ other[i], other[j], atol=1e-6)
 
 
+def test_large_network_solver_matches_dense_eigh_on_a_noisy_network():
+    # Sparse noisy network (ring + chords): no clean spectral gap, as on real data.
+    n, k = 30, 12
+    Y, _ = consistent_network(n=n, k=k, seed=3)
+    rng = np.random.default_rng(4)
+    pairs = {(i, (i + 1) % n) for i in range(n)} | {(i, (i + 7) % n) for i in range(0, n, 2)}
+    fmaps = {}
+    for i, j in pairs:
+        C = Y[j] @ Y[i].T + 0.3 * rng.standard_normal((k, k))
+        fmaps[(i, j)], fmaps[(j, i)] = C, C.T + 0.1 * rng.standard_normal((k, k))
+    w = {e: float(rng.uniform(0.2, 1.0)) for e in fmaps}
+    W = latent_block_matrix(fmaps, w, n, k)
+    vals = np.linalg.eigvalsh(W)
+    for m in (k, 9):
+        ref = np.vstack(latent_bases(fmaps, w, n, k, m))
+        big = np.vstack(latent_bases(fmaps, w, n, k, m, dense_max=0))
+        np.testing.assert_allclose(big.T @ big, n * np.eye(m), atol=1e-8)
+        # Same objective (the m smallest eigenvalues) and the same subspace.
+        np.testing.assert_allclose(np.trace(big.T @ W @ big) / n, vals[:m].sum(), rtol=1e-9)
+        cosines = np.linalg.svd(ref.T @ big / n, compute_uv=False)
+        assert cosines.min() > 1 - 1e-9
+
+
 def test_canonicalisation_diagonalises_E_and_cclb_truncates():
     Y, fmaps = consistent_network(k=10)
     n, k = len(Y), 10
