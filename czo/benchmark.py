@@ -35,7 +35,6 @@ import numpy as np
 
 from .datasets.described import Dataset, load_dataset
 from .geodesic import GeodesicSolver
-from .knn import nearest_neighbors
 from .metrics import cumulative_curve, geodesic_error, return_error
 from .network import MapNetwork, n_cores, prepare_shapes
 
@@ -198,11 +197,10 @@ def _evaluate(ds, names, shapes, pairs, results, config, lm_lines) -> dict:
         a full nearest-neighbour search).  A missing map raises :class:`KeyError`.
         """
         res = results[m]
-        emb = getattr(res, "embeddings", None)
-        if emb is None:
+        if getattr(res, "embeddings", None) is None:
             return res.p2p(i, j)[verts]
         if config.max_eval_vertices is not None:
-            return nearest_neighbors(emb[i][verts], emb[j])
+            return res.p2p(i, j, vertices=verts)
         if (m, i, j) not in dense:
             dense[(m, i, j)] = res.p2p(i, j)
         return dense[(m, i, j)][verts]

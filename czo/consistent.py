@@ -83,10 +83,22 @@ class CZOResult:
     def index(self, shape: int | str) -> int:
         return shape_index(self.names, shape)
 
-    def p2p(self, i: int | str, j: int | str, *, n_jobs: int | None = None) -> np.ndarray:
-        """Dense map ``T_ij : S_i -> S_j`` (int ``(n_i,)``) for any pair, by Eq. (5)."""
+    def p2p(
+        self,
+        i: int | str,
+        j: int | str,
+        *,
+        vertices: np.ndarray | None = None,
+        n_jobs: int | None = None,
+    ) -> np.ndarray:
+        """Map ``T_ij : S_i -> S_j`` for any pair, by Eq. (5).
+
+        Returns the dense map (int ``(n_i,)``), or with ``vertices`` (int ``(p,)``, vertices
+        of ``S_i``) only their images (int ``(p,)``), searching just those rows.
+        """
         a, b = self.index(i), self.index(j)
-        return nearest_neighbors(self.embeddings[a], self.embeddings[b], n_jobs=n_jobs)
+        emb_i = self.embeddings[a] if vertices is None else self.embeddings[a][vertices]
+        return nearest_neighbors(emb_i, self.embeddings[b], n_jobs=n_jobs)
 
     def fmap(self, i: int | str, j: int | str) -> np.ndarray:
         """Functional map ``C_ij = Y_j Y_i^+`` (``(k, k)``): functions of ``S_i`` to ``S_j``."""

@@ -102,6 +102,14 @@ def test_output_maps_are_cycle_consistent(collection, refined):
         assert err < 0.03
 
 
+def test_p2p_of_chosen_vertices_equals_rows_of_the_dense_map(refined):
+    _, _, results = refined
+    res = results[True]
+    verts = np.array([7, 0, 7, res.embeddings[1].shape[0] - 1, 42])
+    dense = res.p2p(1, 3)
+    np.testing.assert_array_equal(res.p2p(1, 3, vertices=verts), dense[verts])
+
+
 def test_cclb_constraints_and_history(refined):
     _, _, results = refined
     res = results[True]
