@@ -18,10 +18,10 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/python -m czo.bench_suite --out bench_out
+	$(BIN)/python -m czo.evaluation.suite --out bench_out
 
 bench-full: $(STAMP)
-	$(BIN)/python -m czo.bench_suite --out bench_out --full
+	$(BIN)/python -m czo.evaluation.suite --out bench_out --full
 
 lint: $(STAMP)
 	$(BIN)/ruff check czo tests bench

@@ -1,20 +1,22 @@
-"""Accuracy and runtime of the initial maps of :mod:`czo.initialization` on a template dataset.
+"""Accuracy and runtime of the initial maps of :mod:`czo.initial_maps` on a template dataset.
 
 For every test pair ``(A, B)`` of a dataset with template ground truth (default FAUST_r, its
 300 standard pairs; meshes normalised to unit area, bases of 100 eigenpairs, cached), this
 computes ``T_AB`` by
 
-* ``auto``: :func:`czo.initialization.init_automatic` (WKS + orientation-preserving fmap);
-* ``landmarks``: :func:`czo.initialization.init_from_landmarks` with 5 landmarks: the
+* ``auto``: :func:`czo.initial_maps.automatic.init_automatic` (WKS + orientation-preserving fmap);
+* ``landmarks``: :func:`czo.initial_maps.landmarks.init_from_landmarks` with 5 landmarks: the
   template lines chosen by Euclidean farthest point sampling of the ground-truth points of
   ``--landmark-shape`` (``tr_reg_000``), started at its template line 0; shape ``s`` uses
   vertices ``gt_ids(s)[lines]``;
 
 and refines each by pairwise ZoomOut (20 -> 100, step 5, 1000 samples).  Errors are the
 mean geodesic distance on ``B`` between ``T_AB(gt_A[k])`` and ``gt_B[k]``, divided by
-``sqrt(area(B))`` (:func:`czo.metrics.geodesic_error`), and the symmetry-aware variant that
-takes, per pair, the lower of the means against the direct and the mirrored
-(``.sym.vts``) ground truth (:func:`czo.metrics.symmetric_geodesic_error`).  Runtimes are
+``sqrt(area(B))`` (:func:`czo.evaluation.metrics.geodesic_error`), and the
+symmetry-aware variant that takes, per pair, the lower of the means against the direct
+and the mirrored
+(``.sym.vts``) ground truth (:func:`czo.evaluation.metrics.symmetric_geodesic_error`).
+Runtimes are
 wall-clock seconds per pair from the meshes' bases (descriptors of both shapes included),
 with BLAS on ``--blas-threads`` threads (default 1); ``features_s`` is the per-shape part
 that a network computes only once per shape.
@@ -42,12 +44,14 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from czo.datasets.described import load_dataset
-from czo.geodesic import GeodesicSolver
-from czo.initialization import init_automatic, init_from_landmarks, shape_features
-from czo.metrics import symmetric_geodesic_error
-from czo.sampling import farthest_point_sampling
-from czo.spectral import compute_basis
-from czo.zoomout import zoomout
+from czo.evaluation.metrics import symmetric_geodesic_error
+from czo.geometry.geodesic import GeodesicSolver
+from czo.geometry.sampling import farthest_point_sampling
+from czo.geometry.spectral import compute_basis
+from czo.initial_maps.automatic import init_automatic
+from czo.initial_maps.features import shape_features
+from czo.initial_maps.landmarks import init_from_landmarks
+from czo.sync.zoomout import zoomout
 
 K_BASIS = 100
 N_LANDMARKS = 5

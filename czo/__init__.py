@@ -7,11 +7,14 @@ functional map ``C_ji = Phi_i^+ Pi_ij Phi_j`` carries functions of ``S_j`` to ``
 
 from importlib.metadata import PackageNotFoundError, version
 
-from .consistent import ConsistentZoomOut, CZOResult, pairwise_czo
-from .mesh import Mesh, MeshError, load_mesh, normalize_area
-from .network import MapNetwork, NetworkError, Shape, prepare_shapes
-from .spectral import Basis, compute_basis
-from .zoomout import zoomout
+from czo.errors import MeshError, NetworkError
+from czo.geometry.mesh import Mesh, normalize_area
+from czo.geometry.shape import Shape, prepare_shapes
+from czo.geometry.spectral import Basis, compute_basis
+from czo.io.meshes import load_mesh
+from czo.maps.network import MapNetwork
+from czo.sync.consistent import ConsistentZoomOut, CZOResult, pairwise_czo
+from czo.sync.zoomout import zoomout
 
 try:
     __version__ = version("consistent-zoomout")
@@ -20,8 +23,8 @@ except PackageNotFoundError:  # running from a source tree without installation
 
 
 def load(path):
-    """Load a result file written by ``czo sync`` (see :mod:`czo.results`)."""
-    from .results import load_result
+    """Load a result file written by ``czo sync`` (see :mod:`czo.io.results`)."""
+    from czo.io.results import load_result
 
     return load_result(path)
 

@@ -6,7 +6,7 @@
    a quarter of them badly wrong (a rotation of the surface about its long axis), and write
    them as map files ``DIR/data/init_maps/{source}_{target}.map``;
 3. refine it with ZoomOut (each edge alone) and CZO-iso, through the functions that
-   ``czo sync`` runs (:func:`czo.cli.read_map_folder`, :func:`czo.cli.refine`, ...);
+   ``czo sync`` runs (:func:`czo.io.folders.read_map_folder`, :func:`czo.methods.refine`, ...);
 4. print the mean geodesic error against the ground truth and the bijectivity of the
    initial, ZoomOut and CZO-iso maps, write ``DIR/result.npz`` (CZO-iso) and
    ``DIR/demo.png`` (colour transfer along a badly initialised edge).
@@ -25,23 +25,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .datasets.described import load_dataset
-from .datasets.synthetic import SyntheticCollection, make_collection, write_collection
-from .geodesic import GeodesicSolver
-from .mapio import write_p2p
-from .metrics import geodesic_error
-from .network import MapNetwork, prepare_shapes
-from .pipeline import (
-    CachedMaps,
-    find_meshes,
-    load_meshes,
-    network_quality,
-    progress_bar,
-    read_map_folder,
-    refine,
-)
-from .plot import render_meshes, vertex_colors
-from .results import ResultMeta, save_result
+from czo.cli.common import progress_bar
+from czo.datasets.described import load_dataset
+from czo.datasets.synthetic import SyntheticCollection, make_collection, write_collection
+from czo.evaluation.metrics import geodesic_error
+from czo.evaluation.summary import CachedMaps, network_quality
+from czo.geometry.geodesic import GeodesicSolver
+from czo.geometry.shape import prepare_shapes
+from czo.io.folders import find_meshes, load_meshes, read_map_folder
+from czo.io.mapfiles import write_p2p
+from czo.io.results import ResultMeta, save_result
+from czo.maps.network import MapNetwork
+from czo.methods import refine
+from czo.sync.zoomout import dimension_schedule
+from czo.viz.plot import render_meshes, vertex_colors
 
 __all__ = ["demo_network", "run_demo", "main"]
 
@@ -127,7 +124,8 @@ def run_demo(
     results = {}
     for label, method in (("ZoomOut", "zoomout"), ("CZO-iso", "czo-iso")):
         t0 = time.perf_counter()
-        results[method] = refine(method, shapes, network, SCHEDULE, quiet=quiet)
+        bar = progress_bar(method, len(dimension_schedule(*SCHEDULE)), quiet)
+        results[method] = refine(method, shapes, network, SCHEDULE, progress=bar)
         print(f"{label}: {time.perf_counter() - t0:.1f} s")
         outputs[label] = CachedMaps(results[method])
 

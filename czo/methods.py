@@ -6,11 +6,11 @@ name                    estimator                                       ignores
 ``"zoomout"``           :class:`czo.baselines.ZoomOutNetwork`           ``seed``
 ``"icp"``               :class:`czo.baselines.SpectralICP`,             ``k_init``, ``step``,
                         ``k = k_final`` unless ``k`` is given           ``seed``
-``"czo"``               :class:`czo.consistent.ConsistentZoomOut`,
+``"czo"``               :class:`czo.sync.consistent.ConsistentZoomOut`,
                         ``iso=False``
-``"czo-iso"``           :class:`czo.consistent.ConsistentZoomOut`,
+``"czo-iso"``           :class:`czo.sync.consistent.ConsistentZoomOut`,
                         ``iso=True`` (orthonormalised latent bases)
-``"czo-iso-literal"``   :class:`czo.consistent.ConsistentZoomOut`,
+``"czo-iso-literal"``   :class:`czo.sync.consistent.ConsistentZoomOut`,
                         ``iso=True, orthonormalize=False``
                         (Algorithm 1 as printed)
 ``"fn"``                :class:`czo.baselines.FunctionalMapNetwork`     ``k_init``,
@@ -36,22 +36,33 @@ int ``(n_i,)`` map ``S_i -> S_j``), ``.seconds`` (``{stage: seconds}``) and ``.p
 from __future__ import annotations
 
 import inspect
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from .baselines import (
+from czo.baselines import (
     ICSM,
+    EdgeMapsResult,
     FNZoomOut,
     FunctionalMapNetwork,
     ICSMZoomOut,
     SpectralICP,
     ZoomOutNetwork,
 )
-from .consistent import ConsistentZoomOut
-from .network import MapNetwork, Shape
+from czo.geometry.shape import Shape
+from czo.maps.network import MapNetwork
+from czo.sync.consistent import ConsistentZoomOut, CZOResult
 
-__all__ = ["COMMON_PARAMS", "METHODS", "MethodSpec", "Method", "make_method"]
+__all__ = [
+    "COMMON_PARAMS",
+    "METHODS",
+    "SYNC_METHODS",
+    "MethodSpec",
+    "Method",
+    "make_method",
+    "refine",
+]
 
 COMMON_PARAMS = frozenset({"k_init", "k_final", "step", "executor", "seed"})
 
@@ -168,3 +179,29 @@ def make_method(name: str, **params: Any) -> Method:
                 f"method {name!r} takes no parameter {key!r}; it takes: {', '.join(accepted)}"
             )
     return spec.cls(**kwargs)
+
+
+SYNC_METHODS = ("czo-iso", "czo", "zoomout")
+
+
+def refine(
+    method: str,
+    shapes: Sequence[Shape],
+    network: MapNetwork,
+    schedule: tuple[int, int, int],
+    *,
+    executor: Executor | None = None,
+    progress: Callable[[Iterable], Iterable] | None = None,
+) -> CZOResult | EdgeMapsResult:
+    """Refine ``network`` with one of :data:`SYNC_METHODS` on ``(k_init, k_final, step)``.
+
+    ``progress`` wraps the iteration over dimensions (e.g. a tqdm bar) where the method has
+    one.  Returns a :class:`CZOResult` (CZO variants) or an :class:`EdgeMapsResult` (ZoomOut).
+    """
+    if method not in SYNC_METHODS:
+        raise ValueError(f"unknown method {method!r}; use one of {', '.join(SYNC_METHODS)}")
+    k_init, k_final, step = schedule
+    params = {"k_init": k_init, "k_final": k_final, "step": step, "executor": executor}
+    if progress is not None and "progress" in METHODS[method].accepted():
+        params["progress"] = progress
+    return make_method(method, **params).fit(shapes, network)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from czo.mesh import Mesh, normalize_area
+from czo.geometry.mesh import Mesh, normalize_area
 
 
 def sphere_mesh(n: int = 5000, seed: int | None = None) -> Mesh:

@@ -22,10 +22,12 @@ from czo.baselines import (
     SpectralICP,
     ZoomOutNetwork,
 )
-from czo.consistent import ConsistentZoomOut
 from czo.datasets.synthetic import SyntheticCollection, make_collection
+from czo.errors import NetworkError
+from czo.geometry.shape import Shape, prepare_shapes
+from czo.maps.network import MapNetwork
 from czo.methods import METHODS, make_method
-from czo.network import MapNetwork, NetworkError, Shape, prepare_shapes
+from czo.sync.consistent import ConsistentZoomOut
 
 N_SHAPES = 5
 N_VERTICES = 1500

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from czo.benchmark import BenchmarkConfig, run_benchmark, write_report
 from czo.datasets.synthetic import make_collection, write_collection
-from czo.mapio import write_p2p
+from czo.evaluation.benchmark import BenchmarkConfig, run_benchmark, write_report
+from czo.io.mapfiles import write_p2p
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +95,7 @@ def test_vertex_subset_estimates_bijectivity_and_cycles(dataset):
 
 
 def test_exact_landmark_errors_in_processes_equal_serial():
-    from czo.benchmark import _target_errors, _target_errors_all
+    from czo.evaluation.benchmark import _target_errors, _target_errors_all
 
     coll = make_collection(3, 600, seed=4)
     rng = np.random.default_rng(1)

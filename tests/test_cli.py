@@ -19,8 +19,8 @@ import pytest
 import czo
 from czo.cli import main
 from czo.datasets.synthetic import make_collection, write_collection
-from czo.mapio import read_p2p, write_p2p
-from czo.results import read_result
+from czo.io.mapfiles import read_p2p, write_p2p
+from czo.io.results import read_result
 
 N_OLD = 5  # shapes synchronised first; shape N_OLD is added later
 SCHEDULE = "10:40:5"

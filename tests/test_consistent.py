@@ -1,11 +1,12 @@
 import numpy as np
 import pytest
 
-from czo.consistent import ConsistentZoomOut, pairwise_czo, symmetrize
 from czo.datasets.synthetic import make_collection
-from czo.metrics import bijectivity_error, cycle_error
-from czo.network import MapNetwork, prepare_shapes
-from czo.zoomout import zoomout
+from czo.evaluation.metrics import bijectivity_error, cycle_error
+from czo.geometry.shape import prepare_shapes
+from czo.maps.network import MapNetwork
+from czo.sync.consistent import ConsistentZoomOut, pairwise_czo, symmetrize
+from czo.sync.zoomout import zoomout
 
 N_SHAPES = 7
 SCHEDULE = dict(k_init=10, k_final=50, step=5)

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from czo.datasets.described import DatasetError, load_dataset
-from czo.mapio import MapError
-from czo.mesh import save_off
+from czo.datasets.described import load_dataset
+from czo.errors import DatasetError, MapError
+from czo.io.meshes import save_off
 
 # Names contain '_' and '-' on purpose: map file names must be parsed against known shapes.
 SHAPES = {"dog-a": 6, "dog-a_b": 6, "dog-b": 5, "cat_1": 4, "cat_2": 5}

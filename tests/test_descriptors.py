@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from czo.datasets.synthetic import make_collection
-from czo.descriptors import (
+from czo.geometry.descriptors import (
     face_normals,
     gradient_operator,
     hks,
@@ -16,8 +16,8 @@ from czo.descriptors import (
     orientation_operators,
     wks,
 )
-from czo.mesh import Mesh, face_areas, vertex_areas
-from czo.spectral import Basis, compute_basis
+from czo.geometry.mesh import Mesh, face_areas, vertex_areas
+from czo.geometry.spectral import Basis, compute_basis
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Tests for czo.geodesic: heat-method distances against the analytic sphere, batching,
+"""Tests for czo.geometry.geodesic: heat-method distances against the analytic sphere, batching,
 pairing, caching and validation."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from czo import geodesic
-from czo.geodesic import GeodesicSolver
-from czo.mesh import Mesh
+from czo.geometry import geodesic
+from czo.geometry.geodesic import GeodesicSolver
+from czo.geometry.mesh import Mesh
 
 
 def sphere(subdivisions: int = 4, radius: float = 1.0) -> Mesh:

@@ -7,23 +7,19 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from czo.datasets.synthetic import make_collection
-from czo.descriptors import orientation_operators, wks
-from czo.initialization import (
-    ShapeFeatures,
-    fmap_from_descriptors,
-    fmap_from_features,
-    init_automatic,
-    init_from_landmarks,
-    init_network,
-    init_rigid,
-    shape_features,
-)
-from czo.maps import p2p_from_fmap
-from czo.mesh import Mesh
-from czo.sampling import farthest_point_sampling
-from czo.spectral import Basis, compute_basis
-from czo.topology import complete_graph
-from czo.zoomout import zoomout
+from czo.geometry.descriptors import orientation_operators, wks
+from czo.geometry.mesh import Mesh
+from czo.geometry.sampling import farthest_point_sampling
+from czo.geometry.spectral import Basis, compute_basis
+from czo.initial_maps.automatic import init_automatic
+from czo.initial_maps.features import ShapeFeatures, shape_features
+from czo.initial_maps.fmap_solve import fmap_from_descriptors, fmap_from_features
+from czo.initial_maps.landmarks import init_from_landmarks
+from czo.initial_maps.network import init_network
+from czo.initial_maps.rigid import init_rigid
+from czo.maps.convert import p2p_from_fmap
+from czo.maps.topology import complete_graph
+from czo.sync.zoomout import zoomout
 
 K_BASIS = 80
 

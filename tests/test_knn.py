@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from czo.knn import mutual_nearest_neighbors, nearest_neighbors
-from czo.spectral import compute_basis
+from czo.geometry.spectral import compute_basis
+from czo.maps.knn import mutual_nearest_neighbors, nearest_neighbors
 from tests.conftest import sphere_mesh
 
 
@@ -48,7 +48,7 @@ def test_spectral_embeddings_of_two_meshes():
 
 
 def test_real_meshes_against_brute_force(data_dir):
-    from czo.mesh import load_mesh
+    from czo.io.meshes import load_mesh
 
     m1 = load_mesh(data_dir / "faust_r" / "meshes" / "tr_reg_000.off", normalize=True)
     m2 = load_mesh(data_dir / "faust_r" / "meshes" / "tr_reg_001.off", normalize=True)

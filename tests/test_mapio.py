@@ -1,4 +1,4 @@
-"""Tests for czo.mapio: map and landmark files, bases, validation messages, atomic writes."""
+"""Tests for czo.io.mapfiles: map and landmark files, bases, validation messages, atomic writes."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from czo.mapio import MapError, read_landmarks, read_p2p, write_p2p
+from czo.errors import MapError
+from czo.io.mapfiles import read_landmarks, read_p2p, write_p2p
 
 
 def write(path: Path, text: str) -> Path:

@@ -1,8 +1,10 @@
 import numpy as np
 import pytest
 
-from czo.maps import (
-    MapError,
+from czo.errors import MapError
+from czo.geometry.mesh import Mesh
+from czo.geometry.spectral import compute_basis
+from czo.maps.convert import (
     check_p2p,
     compose_p2p,
     fmap_from_p2p,
@@ -11,8 +13,6 @@ from czo.maps import (
     pinv_lstsq,
     pinv_mass,
 )
-from czo.mesh import Mesh
-from czo.spectral import compute_basis
 from tests.conftest import sphere_mesh
 
 

@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
-from czo.mesh import MeshError, load_mesh, normalize_area, save_off, vertex_areas
+from czo.errors import MeshError
+from czo.geometry.mesh import normalize_area, vertex_areas
+from czo.io.meshes import load_mesh, save_off
 
 TRI_V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
 TRI_F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])

@@ -1,4 +1,4 @@
-"""Tests for czo.metrics against hand-computed values on small meshes."""
+"""Tests for czo.evaluation.metrics against hand-computed values on small meshes."""
 
 from __future__ import annotations
 
@@ -10,9 +10,7 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from czo.geodesic import GeodesicSolver
-from czo.mesh import Mesh
-from czo.metrics import (
+from czo.evaluation.metrics import (
     bijectivity_error,
     compose_cycle,
     cumulative_curve,
@@ -21,6 +19,8 @@ from czo.metrics import (
     return_error,
     symmetric_geodesic_error,
 )
+from czo.geometry.geodesic import GeodesicSolver
+from czo.geometry.mesh import Mesh
 
 
 def sphere(radius: float = 1.0, name: str = "sphere") -> Mesh:

@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
-from czo.network import MapNetwork, NetworkError, connected_components
+from czo.errors import NetworkError
+from czo.maps.network import MapNetwork
+from czo.maps.topology import component_labels
 
 
 def net(maps, n=3, sizes=(4, 5, 6)):
@@ -40,4 +42,5 @@ def test_from_shapes_by_name_and_components():
     assert m.edges == [(0, 1)]
     with pytest.raises(NetworkError, match="unknown shape 'c'"):
         MapNetwork.from_shapes(shapes, {("a", "c"): np.zeros(3, int)})
-    np.testing.assert_array_equal(connected_components(4, [(0, 1), (3, 2)]), [0, 0, 2, 2])
+    labels = component_labels(4, [(0, 1), (3, 2)])
+    assert labels[0] == labels[1] != labels[2] == labels[3]

@@ -1,4 +1,4 @@
-"""Tests for czo.plot: PNG output, colour transfer through maps, input validation."""
+"""Tests for czo.viz.plot: PNG output, colour transfer through maps, input validation."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from czo import plot
-from czo.mesh import Mesh
+from czo.geometry.mesh import Mesh
+from czo.viz import plot
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -216,8 +216,8 @@ def test_rendering_leaves_the_pyplot_backend_alone(tmp_path):
     code = (
         "import sys, numpy as np\n"
         "sys.path.insert(0, sys.argv[1])\n"
-        "from czo import plot\n"
-        "from czo.mesh import Mesh\n"
+        "from czo.viz import plot\n"
+        "from czo.geometry.mesh import Mesh\n"
         "m = Mesh(np.eye(3), np.array([[0, 1, 2]]))\n"
         "plot.render_meshes([m], [np.ones((3, 3)) / 2], sys.argv[2])\n"
         "assert 'matplotlib.pyplot' not in sys.modules\n"

@@ -1,4 +1,4 @@
-"""Tests for czo.results: the result file round trip, its metadata, errors, atomic writes."""
+"""Tests for czo.io.results: the result file round trip, its metadata, errors, atomic writes."""
 
 from __future__ import annotations
 
@@ -9,21 +9,22 @@ import numpy as np
 import pytest
 
 import czo
-from czo import results
 from czo.baselines import ZoomOutNetwork
-from czo.consistent import ConsistentZoomOut, CZOResult
 from czo.datasets.synthetic import make_collection
-from czo.mesh import save_off
-from czo.network import MapNetwork, prepare_shapes
-from czo.results import (
+from czo.errors import ResultError
+from czo.geometry.shape import prepare_shapes
+from czo.io import results
+from czo.io.meshes import save_off
+from czo.io.results import (
     FORMAT_VERSION,
-    ResultError,
     ResultMeta,
     file_sha256,
     load_result,
     read_result,
     save_result,
 )
+from czo.maps.network import MapNetwork
+from czo.sync.consistent import ConsistentZoomOut, CZOResult
 
 SCHEDULE = dict(k_init=10, k_final=30, step=5)
 

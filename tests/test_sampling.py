@@ -1,7 +1,7 @@
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from czo.sampling import farthest_point_sampling
+from czo.geometry.sampling import farthest_point_sampling
 
 
 def test_fps_is_deterministic_distinct_and_spread():

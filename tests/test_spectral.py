@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from czo.laplacian import cotangent_laplacian, lumped_mass
-from czo.spectral import compute_basis
+from czo.geometry.laplacian import cotangent_laplacian, lumped_mass
+from czo.geometry.spectral import compute_basis
 from tests.conftest import sphere_mesh
 
 
@@ -59,7 +59,7 @@ def test_robust_laplacian_agrees_on_a_good_mesh(sphere):
 
 
 def test_real_mesh_basis(data_dir):
-    from czo.mesh import load_mesh
+    from czo.io.meshes import load_mesh
 
     mesh = load_mesh(data_dir / "tosca_r" / "meshes" / "cat0.off", normalize=True)
     basis = compute_basis(mesh, 100, cache=False)
@@ -77,7 +77,7 @@ def test_eigensolver_failure_names_the_mesh(monkeypatch):
     def stalled(*args, **kwargs):
         raise sla.ArpackNoConvergence("ARPACK error -1: No convergence", np.zeros(0), None)
 
-    monkeypatch.setattr("czo.spectral.sla.eigsh", stalled)
+    monkeypatch.setattr("czo.geometry.spectral.sla.eigsh", stalled)
     mesh = dataclasses.replace(sphere_mesh(500), name="stalled_sphere")
     with pytest.raises(ValueError, match="stalled_sphere: the eigensolver failed.*robust"):
         compute_basis(mesh, 10, cache=False)

@@ -13,8 +13,8 @@ from czo.datasets.synthetic import (
     rest_surface,
     write_collection,
 )
-from czo.mesh import load_mesh
-from czo.spectral import compute_basis
+from czo.geometry.spectral import compute_basis
+from czo.io.meshes import load_mesh
 
 N_VERTICES = 3000
 

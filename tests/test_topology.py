@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from czo.datasets.synthetic import make_collection
-from czo.spectral import compute_basis
-from czo.topology import (
+from czo.geometry.spectral import compute_basis
+from czo.maps.topology import (
     complete_graph,
     edges_from_list,
     is_connected,

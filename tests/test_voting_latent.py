@@ -2,14 +2,14 @@ import numpy as np
 import pytest
 from scipy.stats import ortho_group
 
-from czo.latent import (
+from czo.sync.latent import (
     canonicalize,
     cclb,
     latent_bases,
     latent_block_matrix,
     orthonormalize_columns,
 )
-from czo.voting import three_cycles, voting_weights
+from czo.sync.voting import three_cycles, voting_weights
 
 
 def consistent_network(n=6, k=8, seed=0, extra=()):

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from czo.datasets.synthetic import make_pair
-from czo.spectral import compute_basis
-from czo.zoomout import dimension_schedule, zoomout
+from czo.geometry.spectral import compute_basis
+from czo.sync.zoomout import dimension_schedule, zoomout
 
 
 def mean_error(coll, i, j, p2p_ij):

@@ -1,7 +1,7 @@
 """Baselines of the paper (Sec. 6 "Baselines", Table 1), all with one estimator interface.
 
 Every class takes validated keyword parameters and has ``fit(shapes, network)``
-(:class:`czo.network.Shape` list and :class:`czo.network.MapNetwork` of ``p2p_ij``,
+(:class:`czo.geometry.shape.Shape` list and :class:`czo.maps.network.MapNetwork` of ``p2p_ij``,
 ``S_i -> S_j``) returning an :class:`EdgeMapsResult`: dense refined maps on the network's
 edges, ``.p2p(i, j)`` for any pair (composition along a shortest path of edges elsewhere),
 ``.seconds`` per stage and ``.params``.
@@ -13,12 +13,12 @@ edges, ``.p2p(i, j)`` for any pair (composition along a shortest path of edges e
 * :class:`FNZoomOut`, :class:`ICSMZoomOut` -- the Table 1 hybrids, then ZoomOut per edge.
 """
 
-from .common import EdgeMapsResult
-from .functional_network import FNResult, FunctionalMapNetwork
-from .hybrid import FNZoomOut, ICSMZoomOut
-from .icp import SpectralICP
-from .icsm import ICSM, ICSMResult
-from .zoomout_network import ZoomOutNetwork
+from czo.baselines.common import EdgeMapsResult
+from czo.baselines.functional_network import FNResult, FunctionalMapNetwork
+from czo.baselines.hybrid import FNZoomOut, ICSMZoomOut
+from czo.baselines.icp import SpectralICP
+from czo.baselines.icsm import ICSM, ICSMResult
+from czo.baselines.zoomout_network import ZoomOutNetwork
 
 __all__ = [
     "EdgeMapsResult",

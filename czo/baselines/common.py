@@ -15,9 +15,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..consistent import sample_pinv
-from ..maps import p2p_from_fmap
-from ..network import MapNetwork, NetworkError, Shape, run_tasks, shape_index
+from czo.errors import NetworkError
+from czo.geometry.shape import Shape
+from czo.maps.convert import p2p_from_fmap
+from czo.maps.network import MapNetwork, shape_index
+from czo.parallel import run_tasks
+from czo.sync.encode import sample_pinv
 
 __all__ = ["EdgeMapsResult", "check_inputs", "encode_edges", "edge_maps_from_fmaps"]
 
@@ -149,7 +152,7 @@ def edge_maps_from_fmaps(
     """Dense ``{(i, j): p2p_ij}`` for the point-wise ``edges`` from ``fmaps[(j, i)] = C_ji``.
 
     ``T_ij(p) = argmin_q || Phi_j(q) C_ji^T - Phi_i(p) ||`` over all vertices (Eq. 2), one
-    task per edge through :func:`czo.network.run_tasks`.
+    task per edge through :func:`czo.parallel.run_tasks`.
     """
     maps = run_tasks(_EdgeFromFmap(shapes, fmaps), edges, executor)
     return dict(zip(edges, maps, strict=True))

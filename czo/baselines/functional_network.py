@@ -5,7 +5,7 @@ At a fixed ``k``:
 1. every edge map ``p2p_ij`` is encoded as ``C_ji`` (Eq. 1, least squares on the samples);
 2. consistent latent bases ``Y_i`` (``(k, m)``) solve Eq. (6),
    ``min sum w_ij ||C_ij Y_i - Y_j||_F^2`` s.t. ``Y^T Y = n I``
-   (:func:`czo.latent.latent_bases`: the spectral solution, not HWG14's full low-rank
+   (:func:`czo.sync.latent.latent_bases`: the spectral solution, not HWG14's full low-rank
    recovery), first with uniform weights, then re-solved ``n_irls`` times with iteratively
    reweighted least squares ``w_ij = 1 / max(r_ij, eps * median r)`` on the residuals
    ``r_ij = ||C_ij Y_i - Y_j||_F``.  This minimises the robust sum of (unsquared) residual
@@ -26,9 +26,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..latent import latent_bases
-from ..network import MapNetwork, Shape
-from .common import EdgeMapsResult, check_inputs, edge_maps_from_fmaps, encode_edges
+from czo.baselines.common import EdgeMapsResult, check_inputs, edge_maps_from_fmaps, encode_edges
+from czo.geometry.shape import Shape
+from czo.maps.network import MapNetwork
+from czo.sync.latent import latent_bases
 
 __all__ = ["FunctionalMapNetwork", "FNResult", "irls_latent_bases"]
 

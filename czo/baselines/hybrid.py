@@ -11,11 +11,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from concurrent.futures import Executor
 
-from ..network import MapNetwork, Shape
-from .common import EdgeMapsResult
-from .functional_network import FunctionalMapNetwork
-from .icsm import ICSM
-from .zoomout_network import ZoomOutNetwork
+from czo.baselines.common import EdgeMapsResult
+from czo.baselines.functional_network import FunctionalMapNetwork
+from czo.baselines.icsm import ICSM
+from czo.baselines.zoomout_network import ZoomOutNetwork
+from czo.geometry.shape import Shape
+from czo.maps.network import MapNetwork
 
 __all__ = ["FNZoomOut", "ICSMZoomOut"]
 

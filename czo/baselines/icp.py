@@ -21,9 +21,11 @@ from concurrent.futures import Executor
 
 import numpy as np
 
-from ..knn import nearest_neighbors
-from ..network import MapNetwork, Shape, run_tasks
-from .common import EdgeMapsResult, check_inputs
+from czo.baselines.common import EdgeMapsResult, check_inputs
+from czo.geometry.shape import Shape
+from czo.maps.knn import nearest_neighbors
+from czo.maps.network import MapNetwork
+from czo.parallel import run_tasks
 
 __all__ = ["SpectralICP", "orthogonal_procrustes"]
 

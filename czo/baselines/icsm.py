@@ -3,7 +3,7 @@
 At a fixed ``k``:
 
 1. every edge map ``p2p_ij`` is encoded as ``C_ji`` (Eq. 1, least squares on the samples);
-2. consistency voting (:func:`czo.voting.voting_weights`): the LP of [NBCW*11] over the
+2. consistency voting (:func:`czo.sync.voting.voting_weights`): the LP of [NBCW*11] over the
    3-cycle costs ``||C_ca C_bc C_ab - I||_F`` gives every edge a distance ``d``, returned as
    ``omega = exp(-d^2 / (2 sigma^2))`` with one global ``sigma``.  The edge length used here
    is ``l = sqrt(-2 log omega) = d / sigma``: the LP distance up to a common factor, which
@@ -29,9 +29,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from ..network import MapNetwork, Shape
-from ..voting import voting_weights
-from .common import EdgeMapsResult, check_inputs, edge_maps_from_fmaps, encode_edges
+from czo.baselines.common import EdgeMapsResult, check_inputs, edge_maps_from_fmaps, encode_edges
+from czo.geometry.shape import Shape
+from czo.maps.network import MapNetwork
+from czo.sync.voting import voting_weights
 
 __all__ = ["ICSM", "ICSMResult", "most_consistent_paths"]
 

@@ -8,15 +8,17 @@ from concurrent.futures import Executor
 
 import numpy as np
 
-from ..network import MapNetwork, Shape, run_tasks
-from ..zoomout import dimension_schedule, zoomout
-from .common import EdgeMapsResult, check_inputs
+from czo.baselines.common import EdgeMapsResult, check_inputs
+from czo.geometry.shape import Shape
+from czo.maps.network import MapNetwork
+from czo.parallel import run_tasks
+from czo.sync.zoomout import dimension_schedule, zoomout
 
 __all__ = ["ZoomOutNetwork"]
 
 
 class _EdgeZoomOut:
-    """Per-edge task (picklable): refine ``p2p_ij`` by :func:`czo.zoomout.zoomout`."""
+    """Per-edge task (picklable): refine ``p2p_ij`` by :func:`czo.sync.zoomout.zoomout`."""
 
     def __init__(self, shapes: Sequence[Shape], maps: dict, k_init: int, k_final: int, step: int):
         self.shapes, self.maps = shapes, maps
@@ -41,9 +43,9 @@ class _EdgeZoomOut:
 class ZoomOutNetwork:
     """ZoomOut on each edge ``(i, j)`` of a network: ``p2p_ij`` refined on its own.
 
-    Each map ``T_ij : S_i -> S_j`` is refined by :func:`czo.zoomout.zoomout` with the
+    Each map ``T_ij : S_i -> S_j`` is refined by :func:`czo.sync.zoomout.zoomout` with the
     dimension schedule ``k_init, k_init + step, ..., k_final`` on the shapes' samples
-    (:attr:`czo.network.Shape.samples`), and the dense map is recovered at ``k_final``.
+    (:attr:`czo.geometry.shape.Shape.samples`), and the dense map is recovered at ``k_final``.
     Edges are independent: ``T_ij`` and ``T_ji`` do not see each other.
 
     Parameters

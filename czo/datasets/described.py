@@ -14,7 +14,7 @@ What is checked when:
 * in :meth:`Dataset.init_map`: the map file's contents against both vertex counts.
 
 Every problem raises :class:`DatasetError` (a ``ValueError``) naming the file; map-file
-contents raise :class:`czo.mapio.MapError`, which names the file too.
+contents raise :class:`czo.errors.MapError`, which names the file too.
 """
 
 from __future__ import annotations
@@ -28,8 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..mapio import MapError, read_landmarks, read_p2p
-from ..mesh import MESH_SUFFIXES, Mesh, load_mesh
+from czo.errors import DatasetError, MapError
+from czo.geometry.mesh import Mesh
+from czo.io.mapfiles import read_landmarks, read_p2p
+from czo.io.meshes import MESH_SUFFIXES, load_mesh
 
 __all__ = ["Dataset", "DatasetError", "load_dataset"]
 
@@ -57,10 +59,6 @@ _PAIRS_SPEC = {"file": (str, True)}
 _INIT_SPEC = {"files": (str, True), "base": (int, True)}
 
 _PLACEHOLDER = re.compile(r"\{[^{}]*\}")
-
-
-class DatasetError(ValueError):
-    """Raised for an unusable dataset description or file; the message names the file."""
 
 
 @dataclass(frozen=True)
@@ -144,7 +142,7 @@ class Dataset:
         return self._mesh_paths[name]
 
     def load_mesh(self, name: str, normalize: bool = True) -> Mesh:
-        """Load shape ``name`` with :func:`czo.mesh.load_mesh` (unit total area by default).
+        """Load shape ``name`` with :func:`czo.io.meshes.load_mesh` (unit total area by default).
 
         The vertex numbering is the file's, so ground truth and map files index it directly.
         """
@@ -315,7 +313,7 @@ class Dataset:
 
         Raises
         ------
-        FileNotFoundError, czo.mapio.MapError
+        FileNotFoundError, czo.errors.MapError
             Both name the file.
         """
         path = self.init_map_path(set_name, source, target)

@@ -24,15 +24,14 @@ Construction
   them by a few Lloyd-type steps weighted by surface area, and triangulates them by the convex
   hull of the sphere points (a spherical Delaunay triangulation), oriented outward.
 
-All shapes are returned **area-normalised** (total area 1, :func:`czo.mesh.normalize_area`);
+All shapes are returned **area-normalised** (total area 1,
+:func:`czo.geometry.mesh.normalize_area`);
 ``Mesh.scale`` holds the factor.  Everything is deterministic given the seed, and shape ``i``
 depends only on ``(seed, i)``, not on ``n_shapes``.
 """
 
 from __future__ import annotations
 
-import os
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -44,7 +43,9 @@ from scipy.spatial import ConvexHull, cKDTree
 from scipy.spatial.transform import Rotation
 from scipy.special import expit
 
-from ..mesh import Mesh, face_areas, normalize_area, save_off
+from czo.geometry.mesh import Mesh, face_areas, normalize_area
+from czo.io.atomic import atomic_write_text
+from czo.io.meshes import save_off
 
 __all__ = [
     "Pose",
@@ -437,15 +438,6 @@ def make_pair(n_vertices: int = 5000, seed: int = 0) -> SyntheticCollection:
     return SyntheticCollection([m for m, _ in shapes], [u for _, u in shapes], seed, [pose, pose])
 
 
-def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 _DATASET_TOML = """name = "synthetic"
 meshes = "meshes/*.off"
 [ground_truth]
@@ -469,13 +461,9 @@ def write_collection(
     (folder / "corres").mkdir(parents=True, exist_ok=True)
     template = coll.template_correspondence(n_template_points)
     for mesh, ids in zip(coll.meshes, template, strict=True):
-        _write_atomic(
-            folder / "meshes" / f"{mesh.name}.off",
-            lambda p, m=mesh: save_off(p, m.vertices, m.faces),
+        save_off(folder / "meshes" / f"{mesh.name}.off", mesh.vertices, mesh.faces)
+        atomic_write_text(
+            folder / "corres" / f"{mesh.name}.vts", "".join(f"{v}\n" for v in (ids + 1).tolist())
         )
-        _write_atomic(
-            folder / "corres" / f"{mesh.name}.vts",
-            lambda p, ids=ids: np.savetxt(p, ids + 1, fmt="%d"),
-        )
-    _write_atomic(folder / "dataset.toml", lambda p: p.write_text(_DATASET_TOML, encoding="utf-8"))
+    atomic_write_text(folder / "dataset.toml", _DATASET_TOML)
     return folder

@@ -1,0 +1,151 @@
+"""``czo add``: add one shape to a synchronised collection through its limit shape."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from czo.cli.common import CLIError, check_out, format_error, parse_schedule
+from czo.datasets.described import _parse_edge_path
+from czo.evaluation.metrics import bijectivity_error
+from czo.evaluation.summary import CachedMaps
+from czo.geometry.mesh import Mesh
+from czo.geometry.shape import prepare_shapes
+from czo.io.folders import map_files
+from czo.io.mapfiles import read_p2p
+from czo.io.meshes import load_mesh
+from czo.io.results import read_result, save_result
+from czo.sync.consistent import CZOResult
+from czo.sync.extend import extend_result
+
+
+def _add_maps(
+    spec: Path, names: Sequence[str], new: Mesh, n_vertices: Sequence[int], base: int
+) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
+    """Maps ``new -> j`` and ``j -> new`` from a file or a folder of ``{source}_{target}`` files."""
+    known = [*names, new.name]
+    if spec.is_dir():
+        files = map_files(spec, known)
+    elif spec.is_file():
+        readings = _parse_edge_path(spec.name, ("", "_", spec.suffix), True, dict.fromkeys(known))
+        if len(readings) != 1:
+            raise CLIError(
+                f"{spec}: name the map file {new.name}_TARGET.map or SOURCE_{new.name}.map "
+                "with TARGET / SOURCE a shape of the result"
+            )
+        files = {readings[0]: spec}
+    else:
+        raise CLIError(f"--maps: no such file or folder: {spec}")
+    nv = [*n_vertices, new.n_vertices]
+    index = {n: t for t, n in enumerate(known)}
+    out_maps, in_maps = {}, {}
+    for (s, t), path in files.items():
+        if new.name not in (s, t):
+            continue
+        i, j = index[s], index[t]
+        p2p = read_p2p(path, base=base, n_source=nv[i], n_target=nv[j])
+        if s == new.name:
+            out_maps[j] = p2p
+        else:
+            in_maps[i] = p2p
+    if not out_maps and not in_maps:
+        raise CLIError(f"--maps {spec}: no map between {new.name!r} and a shape of the result")
+    return out_maps, in_maps
+
+
+def cmd_add(args: argparse.Namespace) -> int:
+    t_start = time.perf_counter()
+    result, meta = read_result(args.result)
+    if not isinstance(result, CZOResult):
+        raise CLIError(
+            f"{args.result}: add needs a czo or czo-iso result (embeddings); this one holds "
+            f"per-edge maps ({meta.method})"
+        )
+    out = Path(args.out or args.result)
+    check_out(out)
+    new_path = Path(args.mesh)
+    new = load_mesh(new_path, normalize=True)
+    if new.name in meta.names:
+        raise CLIError(f"shape {new.name!r} is already in {args.result}")
+    out_maps, in_maps = _add_maps(Path(args.maps), meta.names, new, meta.n_vertices, args.map_base)
+    info = meta.info
+    k_final = result.cclb[0].shape[0]
+    k_init, k_last, step = (
+        parse_schedule(args.k)
+        if args.k
+        else (int(info.get("k_init", 20)), k_final, int(info.get("step", 5)))
+    )
+    if k_last != k_final:
+        raise CLIError(f"--k must end at the collection's dimension {k_final}, got {args.k!r}")
+    n_samples = int(info.get("samples", 1000))
+    (shape,) = prepare_shapes(
+        [new],
+        k_final,
+        n_samples=n_samples,
+        laplacian=info.get("laplacian", "cotan"),
+        cache=args.cache if args.cache else True,
+    )
+    extended = extend_result(
+        result,
+        shape,
+        out_maps,
+        in_maps,
+        k_init=min(k_init, k_final),  # a collection synced at one k has k_init = K
+        step=step,
+        latent_fraction=float(result.params.get("latent_fraction", 0.9)),
+        n_samples=n_samples,
+        seed=int(result.params.get("seed", 0)),
+    )
+    t = len(meta.names)
+    new_edges = [(t, j) for j in out_maps] + [(i, t) for i in in_maps]
+    new_meta = meta.appended(new, new_path, new_edges)
+    added = {"shape": new.name, "maps": str(Path(args.maps).resolve()), "map_base": args.map_base}
+    new_meta.info["added"] = [*info.get("added", []), added]
+    save_result(extended, out, new_meta)
+    linked = sorted({meta.names[j] for j in [*out_maps, *in_maps]})
+    n_maps = len(out_maps) + len(in_maps)
+    print(
+        f"czo add: {new.name} ({new.n_vertices} vertices) joined {t} shapes through the limit "
+        f"shape, from {n_maps} map{'s' if n_maps > 1 else ''} with {', '.join(linked)}"
+    )
+    maps = CachedMaps(extended)
+    linked_ids = sorted({*out_maps, *in_maps})
+    bij_after = [bijectivity_error(new, maps(t, j), maps(j, t)).mean() for j in linked_ids]
+    both = [j for j in linked_ids if j in out_maps and j in in_maps]
+    bij_given = [bijectivity_error(new, out_maps[j], in_maps[j]).mean() for j in both]
+    print(
+        f"mean bijectivity error {new.name} <-> linked shapes: input "
+        f"{format_error(float(np.mean(bij_given)) if bij_given else float('nan'))}, "
+        f"output {format_error(float(np.mean(bij_after)))}"
+    )
+    print(f"time {time.perf_counter() - t_start:.1f} s; wrote {out}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``czo add`` sub-command to ``sub``."""
+    p = sub.add_parser(
+        "add",
+        help="add a shape to a synchronised collection without re-running it",
+        description="Match NEW_MESH to the limit shape of RESULT from maps between it and "
+        "some shapes of the collection, and write the result with it appended.",
+    )
+    p.add_argument("result", metavar="RESULT", help="result file written by czo sync")
+    p.add_argument("mesh", metavar="NEW_MESH", help="OFF/OBJ/PLY file; shape name = file stem")
+    p.add_argument(
+        "--maps",
+        required=True,
+        metavar="FILE_OR_DIR",
+        help="{new}_{j}.map and/or {j}_{new}.map files (a folder, or one file)",
+    )
+    p.add_argument("--map-base", type=int, choices=(0, 1), default=0, help="map index base (0)")
+    p.add_argument("--out", "-o", metavar="RESULT2", help="output result (default: RESULT)")
+    p.add_argument(
+        "--k", metavar="K0:K:STEP", help="schedule ending at the result's K (default: its own)"
+    )
+    p.add_argument("--cache", metavar="DIR", help="eigenbasis cache")
+    p.set_defaults(func=cmd_add)

@@ -1,0 +1,139 @@
+"""What the sub-commands share: the CLI error, option parsers, output checks, progress bars,
+looking up shapes and maps of a result, and reloading a result's meshes."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from czo.baselines import EdgeMapsResult
+from czo.errors import CZOError, NetworkError
+from czo.geometry.mesh import Mesh, mesh_hash
+from czo.io.meshes import MESH_SUFFIXES, load_mesh
+from czo.io.results import ResultMeta, file_sha256
+from czo.maps.topology import complete_graph, edges_from_list, knn_graph
+from czo.sync.consistent import CZOResult
+
+
+class CLIError(CZOError):
+    """Bad command-line input (an option value, a missing file); printed as one line."""
+
+
+def progress_bar(desc: str, total: int, quiet: bool) -> Callable[[Iterable], Iterable]:
+    """A ``progress(iterable)`` wrapper drawing a tqdm bar on stderr (nothing if ``quiet``)."""
+
+    def wrap(items: Iterable) -> Iterable:
+        # disable=None: no bar when stderr is not a terminal (logs, pipes, tests).
+        disable = True if quiet else None
+        return tqdm(items, total=total, desc=desc, file=sys.stderr, disable=disable, leave=False)
+
+    return wrap
+
+
+def parse_schedule(text: str) -> tuple[int, int, int]:
+    """``"20:100:5"`` -> ``(k_init, k_final, step)``; ``"100"`` is a single dimension."""
+    try:
+        parts = [int(p) for p in text.split(":")]
+    except ValueError:
+        raise CLIError(f"--k must be K_INIT:K_FINAL:STEP (e.g. 20:100:5), got {text!r}") from None
+    if len(parts) == 1:
+        parts = [parts[0], parts[0], 1]
+    if len(parts) != 3 or not (1 <= parts[0] <= parts[1]) or parts[2] < 1:
+        raise CLIError(f"--k must be K_INIT:K_FINAL:STEP with 1 <= K_INIT <= K_FINAL, got {text!r}")
+    return parts[0], parts[1], parts[2]
+
+
+def parse_topology(spec: str, names: Sequence[str], bases: Sequence) -> list[tuple[int, int]]:
+    """Edges of ``complete``, ``knn:K`` (shape-DNA neighbours) or a pairs file ``A B`` per line.
+
+    A pairs file asks for maps in both directions of every listed pair.
+    """
+    if spec == "complete":
+        return complete_graph(len(names))
+    if spec.startswith("knn:"):
+        try:
+            k = int(spec[4:])
+        except ValueError:
+            raise CLIError(f"--topology knn:K needs an integer K, got {spec!r}") from None
+        if k < 1:
+            raise CLIError(f"--topology knn:K needs K >= 1, got {spec!r}")
+        return knn_graph(list(bases), k)
+    path = Path(spec)
+    if not path.is_file():
+        raise CLIError(f"--topology must be complete, knn:K or a pairs file; no file {spec!r}")
+    pairs = []
+    for t, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        fields = line.split()
+        if not fields:
+            continue
+        if len(fields) != 2:
+            raise CLIError(f"{path}: line {t}: expected two shape names, got {line!r}")
+        pairs.append((fields[0], fields[1]))
+    try:
+        return edges_from_list(pairs, names, symmetric=True)
+    except NetworkError as exc:
+        raise CLIError(f"{path}: {exc}") from None
+
+
+def format_error(x: float) -> str:
+    return "n/a" if not np.isfinite(x) else f"{x:.4f}"
+
+
+def check_out(path: Path) -> None:
+    if not path.parent.is_dir():
+        raise CLIError(f"output folder does not exist: {path.parent}")
+    if path.is_dir():
+        raise CLIError(f"--out {path} is a folder; give a file name such as result.npz")
+
+
+def shape_position(names: Sequence[str], name: str) -> int:
+    if name not in names:
+        shown = ", ".join(names[:6]) + (" ..." if len(names) > 6 else "")
+        raise CLIError(f"unknown shape {name!r}; the result holds {len(names)}: {shown}")
+    return list(names).index(name)
+
+
+def map_of(result: CZOResult | EdgeMapsResult, i: int, j: int) -> np.ndarray:
+    try:
+        return result.p2p(i, j)
+    except KeyError:
+        raise CLIError(
+            f"the result has no map {result.names[i]} -> {result.names[j]}: per-edge results "
+            "(zoomout) only hold maps along the input edges"
+        ) from None
+
+
+def _find_in(folder: Path, name: str) -> Path:
+    for suffix in MESH_SUFFIXES:
+        for cand in (folder / f"{name}{suffix}", folder / f"{name}{suffix.upper()}"):
+            if cand.is_file():
+                return cand
+    raise CLIError(f"no mesh file for shape {name!r} in {folder}")
+
+
+def load_result_mesh(meta: ResultMeta, i: int, mesh_dir: str | Path | None = None) -> Mesh:
+    """Reload shape ``i`` of a result from its stored path (or ``mesh_dir``), checking its hash.
+
+    Raises
+    ------
+    CLIError
+        Missing file, or a mesh that differs from the one the result was computed on.
+    """
+    name = meta.names[i]
+    path = _find_in(Path(mesh_dir), name) if mesh_dir else Path(meta.source_paths[i])
+    if not meta.source_paths[i] and not mesh_dir:
+        raise CLIError(f"the result stores no mesh file for shape {name!r}; pass --mesh-dir")
+    if not path.is_file():
+        raise CLIError(f"mesh file of shape {name!r} not found: {path} (moved? pass --mesh-dir)")
+    mesh = load_mesh(path, name=name, normalize=True)
+    same_file = meta.file_hashes[i] and file_sha256(path) == meta.file_hashes[i]
+    if not same_file and mesh_hash(mesh.vertices, mesh.faces) != meta.mesh_hashes[i]:
+        raise CLIError(
+            f"{path}: mesh of shape {name!r} changed since the result was computed "
+            "(its hash differs); re-run czo sync"
+        )
+    return mesh

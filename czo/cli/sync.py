@@ -1,0 +1,207 @@
+"""``czo sync``: load a folder of meshes, build and refine the map network, write the result
+file and print a summary of the input and output networks."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
+from pathlib import Path
+
+import numpy as np
+
+from czo.cli.common import (
+    CLIError,
+    check_out,
+    format_error,
+    parse_schedule,
+    parse_topology,
+    progress_bar,
+)
+from czo.evaluation.summary import CachedMaps, network_quality
+from czo.geometry.shape import prepare_shapes
+from czo.initial_maps.features import DEFAULT_K
+from czo.initial_maps.network import init_network
+from czo.io.folders import find_meshes, load_meshes, read_landmark_folder, read_map_folder
+from czo.io.results import ResultMeta, save_result
+from czo.maps.network import MapNetwork
+from czo.methods import SYNC_METHODS, refine
+from czo.sync.zoomout import dimension_schedule
+
+
+def cmd_sync(args: argparse.Namespace) -> int:
+    check_out(Path(args.out))
+    schedule = parse_schedule(args.k)
+    if args.method not in SYNC_METHODS:
+        raise CLIError(f"unknown method {args.method!r}; use one of {', '.join(SYNC_METHODS)}")
+    if args.maps is not None and args.map_base is None:
+        raise CLIError("--maps needs --map-base 0 or 1 (the index base of the map files)")
+    if args.maps is not None and args.topology is not None:
+        raise CLIError(
+            "--topology applies to --landmarks and --auto; with --maps the edges are the map files"
+        )
+    if args.samples < 1:
+        raise CLIError(f"--samples must be >= 1, got {args.samples}")
+    if args.jobs is not None and args.jobs < 1:
+        raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
+    with ThreadPoolExecutor(args.jobs) if args.jobs else nullcontext() as executor:
+        return _sync(args, schedule, executor)
+
+
+def _sync(
+    args: argparse.Namespace,
+    schedule: tuple[int, int, int],
+    executor: ThreadPoolExecutor | None,
+) -> int:
+    out = Path(args.out)
+    init = "maps" if args.maps else "landmarks" if args.landmarks else "auto"
+    times: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    paths = find_meshes(args.mesh_dir)
+    meshes = load_meshes(paths, progress_bar("meshes", len(paths), args.quiet))
+    if len(meshes) < 2:
+        raise CLIError(f"{args.mesh_dir}: a collection needs at least 2 meshes, found 1")
+    names = [m.name for m in meshes]
+    nv = [m.n_vertices for m in meshes]
+    times["load"] = time.perf_counter() - t0
+
+    # Input files and the network are checked before the bases, so bad input fails fast.
+    t0 = time.perf_counter()
+    maps = read_map_folder(args.maps, names, nv, args.map_base) if init == "maps" else None
+    landmarks = (
+        read_landmark_folder(args.landmarks, names, nv, args.landmark_base)
+        if init == "landmarks"
+        else None
+    )
+    network = MapNetwork.from_shapes(meshes, maps) if maps is not None else None
+    if init != "auto":
+        times["read"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    k_basis = schedule[1] if init == "maps" else max(schedule[1], DEFAULT_K)
+    shapes = prepare_shapes(
+        meshes,
+        k_basis,
+        n_samples=args.samples,
+        laplacian=args.laplacian,
+        cache=args.cache if args.cache else True,
+        executor=executor,
+        progress=progress_bar("bases", len(meshes), args.quiet),
+    )
+    times["bases"] = time.perf_counter() - t0
+
+    if network is None:
+        t0 = time.perf_counter()
+        edges = parse_topology(args.topology or "complete", names, [s.basis for s in shapes])
+        maps = init_network(
+            meshes,
+            [s.basis for s in shapes],
+            edges,
+            method=init,
+            landmarks=landmarks,
+            n_jobs=args.jobs,
+        )
+        times["init"] = time.perf_counter() - t0
+        network = MapNetwork.from_shapes(shapes, maps)
+
+    t0 = time.perf_counter()
+    n_dims = len(dimension_schedule(*schedule))
+    bar = progress_bar(args.method, n_dims, args.quiet)
+    result = refine(args.method, shapes, network, schedule, executor=executor, progress=bar)
+    times["refine"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    info = {
+        "command": "czo " + " ".join(args.argv),
+        "mesh_dir": str(Path(args.mesh_dir).resolve()),
+        "init": init,
+        "maps": str(Path(args.maps).resolve()) if args.maps else None,
+        "map_base": args.map_base,
+        "landmarks": str(Path(args.landmarks).resolve()) if args.landmarks else None,
+        "topology": args.topology,
+        "k_init": schedule[0],
+        "k_final": schedule[1],
+        "step": schedule[2],
+        "samples": args.samples,
+        "laplacian": args.laplacian,
+    }
+    meta = ResultMeta.from_meshes(meshes, paths, network.edges, method=args.method, info=info)
+    save_result(result, out, meta)
+    times["write"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    before = network_quality(meshes, network.edges, lambda i, j: network.maps[(i, j)])
+    after = network_quality(meshes, network.edges, CachedMaps(result, args.jobs))
+    times["metrics"] = time.perf_counter() - t0
+
+    n_v = np.array(nv)
+    shown = f"{names[0]} ... {names[-1]}" if len(names) > 2 else ", ".join(names)
+    where = (
+        f"map files in {args.maps}"
+        if init == "maps"
+        else f"{init} on {args.topology or 'complete'}"
+    )
+    k0, k1, st = schedule
+    print(f"czo sync: {len(names)} shapes ({shown}), {n_v.min()}-{n_v.max()} vertices")
+    print(f"network: {len(network.edges)} directed edges, initial maps: {where}")
+    print(f"method: {args.method}, k {k0}:{k1}:{st}, {args.samples} samples, {args.laplacian}")
+    print(f"{'':24s}{'input':>9s}{'output':>9s}")
+    print(
+        f"{'mean bijectivity error':24s}{format_error(before['bijectivity']):>9s}"
+        f"{format_error(after['bijectivity']):>9s}   ({before['n_pairs']} pairs of opposite edges)"
+    )
+    print(
+        f"{'mean 3-cycle error':24s}{format_error(before['cycle']):>9s}"
+        f"{format_error(after['cycle']):>9s}"
+        f"   ({before['n_cycles']} directed 3-cycles of edges)"
+    )
+    print("errors: Euclidean distance on unit-area shapes")
+    print("time: " + " | ".join(f"{name} {t:.1f} s" for name, t in times.items()))
+    if len(result.seconds) > 1:
+        print("refine: " + ", ".join(f"{s} {t:.1f} s" for s, t in result.seconds.items()))
+    print(f"wrote {out} ({out.stat().st_size / 2**20:.1f} MiB)")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``czo sync`` sub-command to ``sub``."""
+    p = sub.add_parser(
+        "sync",
+        help="synchronise every mesh of a folder and write a result file",
+        description="Load every OFF/OBJ/PLY mesh of MESH_DIR (sorted, area-normalised), build\n"
+        "the initial map network, refine it and write RESULT.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="initial maps: --maps DIR (files {source}_{target}.map|.npy: one line per source\n"
+        "vertex, its image on the target), --landmarks DIR (one {name}.vts per shape, line l =\n"
+        "landmark l) or --auto (WKS descriptors, the default).",
+    )
+    p.add_argument("mesh_dir", metavar="MESH_DIR", help="folder of OFF/OBJ/PLY meshes")
+    p.add_argument("--out", "-o", required=True, metavar="RESULT", help="result file (.npz)")
+    init = p.add_mutually_exclusive_group()
+    init.add_argument("--maps", metavar="DIR", help="folder of initial map files")
+    init.add_argument("--landmarks", metavar="DIR", help="folder of {name}.vts landmark files")
+    init.add_argument("--auto", action="store_true", help="automatic WKS initial maps (default)")
+    p.add_argument("--map-base", type=int, choices=(0, 1), help="index base of the map files")
+    p.add_argument(
+        "--landmark-base", type=int, choices=(0, 1), default=0, help="base of landmark ids (0)"
+    )
+    p.add_argument(
+        "--topology",
+        metavar="complete|knn:K|FILE",
+        help="edges for --landmarks/--auto: all pairs (default), K shape-DNA neighbours, or a "
+        "file of 'A B' pairs (both directions)",
+    )
+    p.add_argument("--method", default="czo-iso", help="czo-iso (default), czo or zoomout")
+    p.add_argument(
+        "--k", default="20:100:5", metavar="K0:K1:STEP", help="dimension schedule (20:100:5)"
+    )
+    p.add_argument("--samples", type=int, default=1000, help="samples per shape (1000)")
+    p.add_argument("--jobs", type=int, help="worker threads (default: all cores)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
+    p.add_argument("--cache", metavar="DIR", help="eigenbasis cache ($CZO_CACHE or ~/.cache/czo)")
+    p.add_argument(
+        "--laplacian", choices=("cotan", "robust"), default="cotan", help="Laplacian (cotan)"
+    )
+    p.set_defaults(func=cmd_sync)

@@ -1,0 +1,2 @@
+"""Geometry of one shape: meshes, Laplacians, eigenbases, sampling, geodesics,
+descriptors."""

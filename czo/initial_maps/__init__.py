@@ -1,0 +1,1 @@
+"""Initial point-wise maps for pairs and networks: automatic, from landmarks, rigid."""

@@ -1,0 +1,1 @@
+"""Files: meshes, point-wise map and landmark files, result files."""

@@ -1,0 +1,123 @@
+"""Point-wise and functional maps, and the conversions between them.
+
+Convention (as in the paper, written once here and followed everywhere; see
+``docs/conventions.md``):
+
+* A point-wise map ``T_ij : S_i -> S_j`` is an int array ``p2p_ij`` of shape ``(n_i,)``.
+* Its functional map carries functions the *other* way: ``C_ji = Phi_i^+ Pi_ij Phi_j`` has
+  shape ``(k_i, k_j)`` and sends coefficients of a function on ``S_j`` to coefficients on
+  ``S_i``.  Written from ``T_ji`` this is Eq. (1): ``C_ij = Phi_j^+ Pi_ji Phi_i``.
+* ``Pi_ij Phi_j`` is the row gather ``Phi_j[p2p_ij]``.
+* ``Phi^+`` is ``Phi.T @ diag(mass)`` on a full mesh (:func:`pinv_mass`) and the
+  least-squares pseudo-inverse on a vertex subsample (:func:`pinv_lstsq`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from czo.errors import MapError
+from czo.maps.knn import nearest_neighbors
+
+__all__ = [
+    "MapError",
+    "check_p2p",
+    "pinv_mass",
+    "pinv_lstsq",
+    "fmap_from_p2p",
+    "p2p_from_fmap",
+    "p2p_from_embeddings",
+    "compose_p2p",
+]
+
+
+def check_p2p(p2p_ij, n_i: int, n_j: int, where: str = "map") -> np.ndarray:
+    """Validate ``p2p_ij`` as a map from ``n_i`` to ``n_j`` vertices; return int64 ``(n_i,)``."""
+    p2p = np.asarray(p2p_ij)
+    if p2p.ndim != 1 or p2p.shape[0] != n_i:
+        raise MapError(f"{where}: map has shape {p2p.shape}, expected ({n_i},) (one per vertex)")
+    if not np.issubdtype(p2p.dtype, np.integer):
+        raise MapError(f"{where}: map entries must be integers, got {p2p.dtype}")
+    if n_i and (p2p.min() < 0 or p2p.max() >= n_j):
+        raise MapError(
+            f"{where}: indices out of range [0, {n_j - 1}] (min {p2p.min()}, max {p2p.max()})"
+        )
+    return p2p.astype(np.int64, copy=False)
+
+
+def pinv_mass(evecs: np.ndarray, mass: np.ndarray) -> np.ndarray:
+    """``Phi^+ = Phi.T diag(mass)`` for an M-orthonormal basis, shape ``(k, n_vertices)``."""
+    return np.ascontiguousarray(evecs.T * mass[None, :])
+
+
+def pinv_lstsq(evecs_sub: np.ndarray) -> np.ndarray:
+    """Least-squares pseudo-inverse of a subsampled basis.
+
+    ``(n_samples, k)`` -> ``(k, n_samples)``.
+    """
+    return np.linalg.pinv(evecs_sub)
+
+
+def fmap_from_p2p(p2p_ji: np.ndarray, evecs_i: np.ndarray, pinv_j: np.ndarray) -> np.ndarray:
+    """Eq. (1): ``C_ij = Phi_j^+ Pi_ji Phi_i`` from ``T_ji : S_j -> S_i``.
+
+    Parameters
+    ----------
+    p2p_ji : (n_j,) int
+        Point-wise map from ``S_j`` to ``S_i`` (rows of ``pinv_j``'s columns to rows of
+        ``evecs_i``).
+    evecs_i : (n_i, k_i)
+        Basis on ``S_i``.
+    pinv_j : (k_j, n_j)
+        Pseudo-inverse of the basis on ``S_j`` (:func:`pinv_mass` or :func:`pinv_lstsq`).
+
+    Returns
+    -------
+    C_ij : (k_j, k_i)
+        Carries coefficients of functions on ``S_i`` to ``S_j``.
+    """
+    return pinv_j @ evecs_i[p2p_ji]
+
+
+def p2p_from_fmap(
+    fmap_ij: np.ndarray, evecs_i: np.ndarray, evecs_j: np.ndarray, *, n_jobs: int | None = None
+) -> np.ndarray:
+    """Eq. (2): ``T_ji`` from ``C_ij`` by nearest neighbours.
+
+    Parameters
+    ----------
+    fmap_ij : (k_j, k_i)
+        Functional map from ``S_i`` to ``S_j``.
+    evecs_i : (n_i, k_i)
+    evecs_j : (n_j, k_j)
+
+    Returns
+    -------
+    p2p_ji : (n_j,) int64
+        ``T_ji(p) = argmin_q || C_ij Phi_i(q) - Phi_j(p) ||``.
+    """
+    k_j, k_i = fmap_ij.shape
+    return nearest_neighbors(evecs_j[:, :k_j], evecs_i[:, :k_i] @ fmap_ij.T, n_jobs=n_jobs)
+
+
+def p2p_from_embeddings(
+    emb_i: np.ndarray, emb_j: np.ndarray, *, n_jobs: int | None = None
+) -> np.ndarray:
+    """Eq. (5): ``T_ij(p) = argmin_q || Psi_j(q) - Psi_i(p) ||``.
+
+    Parameters
+    ----------
+    emb_i : (n_i, m)
+        Embedding ``Psi_i`` of ``S_i``.
+    emb_j : (n_j, m)
+
+    Returns
+    -------
+    p2p_ij : (n_i,) int64
+    """
+    return nearest_neighbors(emb_i, emb_j, n_jobs=n_jobs)
+
+
+def compose_p2p(p2p_ij: np.ndarray, p2p_jk: np.ndarray) -> np.ndarray:
+    """``T_ik = T_jk o T_ij``: shape ``(n_i,)``."""
+    return p2p_jk[p2p_ij]

@@ -1,0 +1,329 @@
+"""Consistent ZoomOut and CZO-iso (the paper's Algorithm 1), and pairwise CZO (Sec. 5.4).
+
+One iteration at dimension ``k``, for a network of point-wise maps ``T_ij`` on edges
+``(i, j)`` kept on farthest-point samples:
+
+0. encode every ``T_ij`` as ``C_ji = Phi_i^+ Pi_ij Phi_j`` (``k x k``, least squares on the
+   samples; per-shape pseudo-inverses computed once per ``k``);
+1. CZO-iso only: for each pair, keep the map closer to the identity and set the other to
+   its transpose (``C_ji = C_ij^T`` if ``||C_ij - I|| <= ||C_ji - I||``).  An edge given in
+   one direction only gets its reverse as the transpose, so CZO-iso refines and outputs
+   maps in both directions;
+2. consistency-voting weights ``omega`` (:mod:`czo.sync.voting`);
+3. CCLB ``Y_i`` (:mod:`czo.sync.latent`), first ``floor(0.9 k)`` columns; CZO-iso by default
+   then replaces each ``Y_i`` by its polar factor, the nearest ``Q_i`` with
+   ``Q_i^T Q_i = I`` (see below);
+4. ``Psi_i = Phi_i^k Y_i`` and ``T_ij = NN(Psi_i, Psi_j)`` (Eq. 5) on the samples;
+5. next ``k``.
+
+Orthonormalisation (``orthonormalize``, default on for CZO-iso only).  Theorem 5.1 makes
+Eq. (5) the optimum of problem (P_single) under the CZO-iso restriction, where its proof
+shows ``Y_i^T Y_i = I`` for every shape.  The computed CCLB satisfies this only
+approximately (only the sum ``sum_i Y_i^T Y_i = n I`` is imposed), and shapes whose ``Y_i``
+has unequal singular values get a stretched embedding, which biases the nearest-neighbour
+step.  Projecting each ``Y_i`` on the constraint (the polar factor, equivariant under a common
+rotation, so independent of the canonicalisation) keeps ``sum_i Q_i^T Q_i = n I``.
+``orthonormalize=False`` is Algorithm 1 as printed (method ``"czo-iso-literal"`` of
+:mod:`czo.methods`); measured effect: docs/benchmarks.md.
+
+After the last ``k`` the result keeps the dense embeddings ``Psi_i`` (``n_i x m``), from
+which the map between ANY two shapes follows by Eq. (5) (:meth:`CZOResult.p2p`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from czo.errors import NetworkError
+from czo.geometry.shape import Shape
+from czo.maps.knn import mutual_nearest_neighbors, nearest_neighbors
+from czo.maps.network import MapNetwork, shape_index
+from czo.parallel import run_tasks
+from czo.sync.encode import sample_pinv
+from czo.sync.latent import cclb, orthonormalize_columns
+from czo.sync.voting import voting_weights
+from czo.sync.zoomout import dimension_schedule
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """What one iteration did: its dimension, edge weights and time per stage (seconds)."""
+
+    k: int
+    weights: dict[tuple[int, int], float]
+    seconds: dict[str, float]
+
+
+@dataclass(eq=False)
+class CZOResult:
+    """Synchronised collection.
+
+    Attributes
+    ----------
+    names : shape names, in network order
+    embeddings : per shape ``(n_i, m)`` dense ``Psi_i = Phi_i Y_i``
+    cclb : per shape ``(k, m)`` latent basis ``Y_i`` of the embeddings: the canonical
+        consistent latent basis, orthonormalised per shape when ``params["orthonormalize"]``
+    history : one :class:`IterationRecord` per dimension
+    params : the parameters used
+    """
+
+    names: list[str]
+    embeddings: list[np.ndarray]
+    cclb: list[np.ndarray]
+    history: list[IterationRecord] = field(default_factory=list)
+    params: dict = field(default_factory=dict)
+
+    def index(self, shape: int | str) -> int:
+        return shape_index(self.names, shape)
+
+    def p2p(
+        self,
+        i: int | str,
+        j: int | str,
+        *,
+        vertices: np.ndarray | None = None,
+        n_jobs: int | None = None,
+    ) -> np.ndarray:
+        """Map ``T_ij : S_i -> S_j`` for any pair, by Eq. (5).
+
+        Returns the dense map (int ``(n_i,)``), or with ``vertices`` (int ``(p,)``, vertices
+        of ``S_i``) only their images (int ``(p,)``), searching just those rows.
+        """
+        a, b = self.index(i), self.index(j)
+        emb_i = self.embeddings[a] if vertices is None else self.embeddings[a][vertices]
+        return nearest_neighbors(emb_i, self.embeddings[b], n_jobs=n_jobs)
+
+    def fmap(self, i: int | str, j: int | str) -> np.ndarray:
+        """Functional map ``C_ij = Y_j Y_i^+`` (``(k, k)``): functions of ``S_i`` to ``S_j``."""
+        a, b = self.index(i), self.index(j)
+        return self.cclb[b] @ np.linalg.pinv(self.cclb[a])
+
+    @property
+    def seconds(self) -> dict[str, float]:
+        """Total time per stage over all iterations."""
+        tot: dict[str, float] = {}
+        for rec in self.history:
+            for s, t in rec.seconds.items():
+                tot[s] = tot.get(s, 0.0) + t
+        return tot
+
+
+class ConsistentZoomOut:
+    """Consistent ZoomOut refinement of a map network.
+
+    Parameters
+    ----------
+    k_init, k_final, step : spectral dimension schedule (paper: 20 -> 100 step 5 for
+        near-isometric collections, 30 -> 80 step 2 for heterogeneous ones).
+    iso : CZO-iso (step 1 of Algorithm 1) when True, plain CZO when False.
+    latent_fraction : fraction of the CCLB kept (paper: 0.9).
+    orthonormalize : replace each ``Y_i`` by its polar factor (``Y_i^T Y_i = I``, as in
+        the proof of Theorem 5.1) before the nearest-neighbour step.  ``None`` (default):
+        on for CZO-iso, off for CZO.  ``False`` with ``iso=True`` is Algorithm 1 as printed.
+    weighting : ``"voting"`` (paper) or ``"uniform"`` (all weights 1).
+    max_cycles_per_edge : bound on the 3-cycles sampled per edge for voting (``None``: all).
+    dense_max : largest ``n k`` for a dense eigensolver in the latent basis step.
+    seed : seed of cycle sampling.
+    executor : a :class:`concurrent.futures.Executor` for the per-edge work (default: a
+        thread pool over the cores, BLAS at one thread per task).
+    progress : optional wrapper ``progress(iterable)`` (e.g. ``tqdm``) over the dimensions.
+
+    Examples
+    --------
+    >>> from czo.datasets.synthetic import make_collection  # doctest: +SKIP
+    >>> result = ConsistentZoomOut().fit(shapes, network)  # doctest: +SKIP
+    >>> p2p_01 = result.p2p(0, 1)  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        *,
+        k_init: int = 20,
+        k_final: int = 100,
+        step: int = 5,
+        iso: bool = True,
+        latent_fraction: float = 0.9,
+        orthonormalize: bool | None = None,
+        weighting: str = "voting",
+        max_cycles_per_edge: int | None = 50,
+        dense_max: int = 2000,
+        seed: int = 0,
+        executor: Executor | None = None,
+        progress: Callable[[Iterable], Iterable] | None = None,
+    ) -> None:
+        self.ks = dimension_schedule(k_init, k_final, step)
+        if not 0 < latent_fraction <= 1:
+            raise ValueError(f"latent_fraction must be in (0, 1], got {latent_fraction}")
+        if weighting not in ("voting", "uniform"):
+            raise ValueError(f"weighting must be 'voting' or 'uniform', got {weighting!r}")
+        self.k_init, self.k_final, self.step = k_init, k_final, step
+        self.iso = iso
+        self.latent_fraction = latent_fraction
+        self.orthonormalize = iso if orthonormalize is None else bool(orthonormalize)
+        self.weighting = weighting
+        self.max_cycles_per_edge = max_cycles_per_edge
+        self.dense_max = dense_max
+        self.seed = seed
+        self.executor = executor
+        self.progress = progress
+
+    def get_params(self) -> dict:
+        return {
+            "k_init": self.k_init,
+            "k_final": self.k_final,
+            "step": self.step,
+            "iso": self.iso,
+            "latent_fraction": self.latent_fraction,
+            "orthonormalize": self.orthonormalize,
+            "weighting": self.weighting,
+            "max_cycles_per_edge": self.max_cycles_per_edge,
+            "seed": self.seed,
+        }
+
+    def fit(self, shapes: Sequence[Shape], network: MapNetwork) -> CZOResult:
+        """Refine ``network`` (maps ``T_ij`` on the shapes' vertices) into a :class:`CZOResult`."""
+        # Every step is many small products: one BLAS thread, parallelism across tasks
+        # (measured: multi-threaded OpenBLAS made the small GEMMs and the eigh 10x slower).
+        with threadpool_limits(1):
+            return self._fit(shapes, network)
+
+    def _fit(self, shapes: Sequence[Shape], network: MapNetwork) -> CZOResult:
+        n = len(shapes)
+        if network.n_shapes != n:
+            raise NetworkError(f"network has {network.n_shapes} shapes, {n} were given")
+        for t, s in enumerate(shapes):
+            if s.n_vertices != network.n_vertices[t]:
+                raise NetworkError(
+                    f"shape {s.name}: {s.n_vertices} vertices, network expects "
+                    f"{network.n_vertices[t]}"
+                )
+            if s.basis.k < self.k_final:
+                raise ValueError(f"shape {s.name}: basis has {s.basis.k} < k_final eigenpairs")
+        edges = network.edges
+        if self.iso:
+            edges = sorted(set(edges) | {(j, i) for i, j in edges})
+        # Sample-level images: the first encoding uses the given dense images.
+        images = {
+            (i, j): shapes[j].basis.evecs[network.maps[(i, j)][shapes[i].samples]]
+            for (i, j) in network.edges
+        }
+        history: list[IterationRecord] = []
+        ks = self.progress(self.ks) if self.progress is not None else self.ks
+        Ys: list[np.ndarray] = []
+        for t, k in enumerate(ks):
+            secs: dict[str, float] = {}
+            t0 = time.perf_counter()
+            pinvs = [sample_pinv(s, k) for s in shapes]
+            # C_ji from T_ij, stored under the functional direction (j, i).
+            fmaps = {(j, i): pinvs[i] @ rows[:, :k] for (i, j), rows in images.items()}
+            secs["encode"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            if self.iso:
+                fmaps = symmetrize(fmaps)
+            secs["symmetrize"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            if self.weighting == "voting":
+                weights = voting_weights(
+                    fmaps, max_cycles_per_edge=self.max_cycles_per_edge, seed=self.seed
+                )
+            else:
+                weights = dict.fromkeys(fmaps, 1.0)
+            secs["voting"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            Ys = cclb(
+                fmaps,
+                weights,
+                [s.basis.evals for s in shapes],
+                k,
+                fraction=self.latent_fraction,
+                dense_max=self.dense_max,
+            )
+            if self.orthonormalize:
+                Ys = [orthonormalize_columns(Y) for Y in Ys]
+            secs["cclb"] = time.perf_counter() - t0
+            if t + 1 < len(self.ks):
+                t0 = time.perf_counter()
+                emb = [s.basis.evecs[s.samples, :k] @ Y for s, Y in zip(shapes, Ys, strict=True)]
+                images = {
+                    (i, j): shapes[j].basis.evecs[shapes[j].samples[m]]
+                    for (i, j), m in _sample_maps(emb, edges, self.executor).items()
+                }
+                secs["p2p"] = time.perf_counter() - t0
+            history.append(IterationRecord(k, weights, secs))
+        k = self.ks[-1]
+        embeddings = [s.basis.evecs[:, :k] @ Y for s, Y in zip(shapes, Ys, strict=True)]
+        return CZOResult(
+            names=[s.name for s in shapes],
+            embeddings=embeddings,
+            cclb=Ys,
+            history=history,
+            params=self.get_params(),
+        )
+
+
+class _PairNN:
+    """Picklable task: the sample maps of one shape pair, both directions from one GEMM."""
+
+    def __init__(self, emb: list[np.ndarray]) -> None:
+        self.emb = emb
+
+    def __call__(self, pair: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        i, j = pair
+        return mutual_nearest_neighbors(self.emb[i], self.emb[j])
+
+
+def _sample_maps(emb, edges, executor) -> dict[tuple[int, int], np.ndarray]:
+    """Eq. (5) on the samples for every directed edge, one task per unordered pair."""
+    edge_set = set(edges)
+    pairs = sorted({(min(i, j), max(i, j)) for i, j in edges})
+    out = {}
+    for (i, j), (ij, ji) in zip(pairs, run_tasks(_PairNN(emb), pairs, executor), strict=True):
+        if (i, j) in edge_set:
+            out[(i, j)] = ij
+        if (j, i) in edge_set:
+            out[(j, i)] = ji
+    return out
+
+
+def symmetrize(fmaps: Mapping[tuple[int, int], np.ndarray]) -> dict[tuple[int, int], np.ndarray]:
+    """Step (1) of Algorithm 1: restrict each pair to ``C_ij = C_ji^T``.
+
+    For a pair with both maps, the one closer to the identity (Frobenius) is kept and the
+    other becomes its transpose; a map without its reverse gets the transpose as reverse.
+    """
+    out = dict(fmaps)
+    for i, j in fmaps:
+        if (j, i) not in fmaps:
+            out[(j, i)] = fmaps[(i, j)].T.copy()
+        elif i < j:
+            C_ij, C_ji = fmaps[(i, j)], fmaps[(j, i)]
+            eye = np.eye(C_ij.shape[0])
+            if np.linalg.norm(C_ij - eye) <= np.linalg.norm(C_ji - eye):
+                out[(j, i)] = C_ij.T.copy()
+            else:
+                out[(i, j)] = C_ji.T.copy()
+    return out
+
+
+def pairwise_czo(
+    shape_1: Shape,
+    shape_2: Shape,
+    p2p_12: np.ndarray,
+    p2p_21: np.ndarray,
+    **params,
+) -> tuple[np.ndarray, np.ndarray, CZOResult]:
+    """Pairwise Consistent ZoomOut (Sec. 5.4): both directions refined jointly.
+
+    Returns ``(p2p_12 (n_1,), p2p_21 (n_2,), result)``; ``params`` go to
+    :class:`ConsistentZoomOut`.
+    """
+    net = MapNetwork.from_shapes([shape_1, shape_2], {(0, 1): p2p_12, (1, 0): p2p_21})
+    res = ConsistentZoomOut(**params).fit([shape_1, shape_2], net)
+    return res.p2p(0, 1), res.p2p(1, 0), res

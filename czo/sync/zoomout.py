@@ -1,0 +1,125 @@
+"""Pairwise ZoomOut (Melzi et al., SIGGRAPH Asia 2019): the paper's main baseline.
+
+From an initial point-wise map ``T_ij : S_i -> S_j`` the functional map
+``C_ji = Phi_i^+ Pi_ij Phi_j`` (``(k, k)``, functions of ``S_j`` to ``S_i``) and the map are
+alternately re-estimated while ``k`` grows from ``k_init`` to ``k_final``:
+``T_ij = NN(rows of Phi_i, rows of Phi_j C_ji^T)`` (Eq. 2), then Eq. (1) at ``k + step``.
+Iterations run on farthest-point samples; the dense map is recovered once at the end.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from czo.geometry.sampling import farthest_point_sampling
+from czo.geometry.spectral import Basis
+from czo.maps.convert import check_p2p, pinv_lstsq
+from czo.maps.knn import nearest_neighbors
+
+__all__ = ["ZoomOutResult", "zoomout", "dimension_schedule"]
+
+
+def dimension_schedule(k_init: int, k_final: int, step: int) -> list[int]:
+    """Dimensions visited: ``k_init, k_init + step, ..., k_final`` (``k_final`` always last)."""
+    if not (1 <= k_init <= k_final) or step < 1:
+        raise ValueError(
+            f"need 1 <= k_init <= k_final and step >= 1, got {k_init}, {k_final}, {step}"
+        )
+    ks = list(range(k_init, k_final + 1, step))
+    if ks[-1] != k_final:
+        ks.append(k_final)
+    return ks
+
+
+@dataclass(frozen=True, eq=False)
+class ZoomOutResult:
+    """Output of :func:`zoomout`.
+
+    Attributes
+    ----------
+    p2p_ij : (n_i,) int64
+        Refined dense map ``S_i -> S_j``.
+    fmap_ji : (k_final, k_final)
+        Final functional map carrying functions of ``S_j`` to ``S_i``.
+    seconds : float
+        Wall time of the refinement (bases excluded).
+    """
+
+    p2p_ij: np.ndarray
+    fmap_ji: np.ndarray
+    seconds: float = field(default=0.0)
+
+
+def zoomout(
+    p2p_ij: np.ndarray,
+    basis_i: Basis,
+    basis_j: Basis,
+    *,
+    k_init: int = 20,
+    k_final: int = 100,
+    step: int = 5,
+    n_samples: int | None = 1000,
+    samples_i: np.ndarray | None = None,
+    samples_j: np.ndarray | None = None,
+    seed: int = 0,
+    vertices_i: np.ndarray | None = None,
+    vertices_j: np.ndarray | None = None,
+    n_jobs: int | None = 1,
+) -> ZoomOutResult:
+    """Refine ``T_ij : S_i -> S_j`` by ZoomOut.
+
+    Parameters
+    ----------
+    p2p_ij : (n_i,) int
+        Initial map.
+    basis_i, basis_j : eigenbases with at least ``k_final`` eigenpairs.
+    k_init, k_final, step : dimension schedule (paper default 20 -> 100 step 5).
+    n_samples : farthest-point samples per shape for the iterations; ``None`` uses full meshes.
+    samples_i, samples_j : explicit sample indices, overriding ``n_samples``.
+    seed : seed of the farthest point sampling.
+    vertices_i, vertices_j : (n, 3) coordinates for Euclidean FPS; without them the samples
+        are drawn in the spectral embedding (first 3 nontrivial eigenvectors).
+    n_jobs : threads for the nearest-neighbour searches (1 inside worker pools).
+
+    Returns
+    -------
+    ZoomOutResult
+    """
+    t0 = time.perf_counter()
+    n_i, n_j = basis_i.n_vertices, basis_j.n_vertices
+    p2p_ij = check_p2p(p2p_ij, n_i, n_j, where="zoomout initial map i->j")
+    ks = dimension_schedule(k_init, k_final, step)
+    if k_final > min(basis_i.k, basis_j.k):
+        raise ValueError(f"k_final={k_final} exceeds the bases ({basis_i.k}, {basis_j.k})")
+    if samples_i is None:
+        samples_i = _samples(basis_i, vertices_i, n_samples, seed)
+    if samples_j is None:
+        samples_j = _samples(basis_j, vertices_j, n_samples, seed)
+    phi_i = basis_i.evecs[samples_i]
+    phi_j_samples = basis_j.evecs[samples_j]
+    # The first encoding uses the given dense images; later ones map samples to samples.
+    target_rows = basis_j.evecs[p2p_ij[samples_i]]
+    fmap_ji = None
+    # Small products: one BLAS thread is faster than two fighting over them.
+    with threadpool_limits(1):
+        for t, k in enumerate(ks):
+            fmap_ji = pinv_lstsq(phi_i[:, :k]) @ target_rows[:, :k]
+            if t + 1 < len(ks):
+                sub = nearest_neighbors(
+                    phi_i[:, :k], phi_j_samples[:, :k] @ fmap_ji.T, n_jobs=n_jobs
+                )
+                target_rows = phi_j_samples[sub]
+    k = ks[-1]
+    dense = nearest_neighbors(basis_i.evecs[:, :k], basis_j.evecs[:, :k] @ fmap_ji.T, n_jobs=n_jobs)
+    return ZoomOutResult(dense, fmap_ji, time.perf_counter() - t0)
+
+
+def _samples(basis: Basis, vertices: np.ndarray | None, n_samples: int | None, seed: int):
+    if n_samples is None or n_samples >= basis.n_vertices:
+        return np.arange(basis.n_vertices)
+    pts = vertices if vertices is not None else basis.evecs[:, 1:4]
+    return farthest_point_sampling(pts, n_samples, seed=seed)

@@ -1,0 +1,1 @@
+"""Pictures: meshes coloured through maps, error curves."""

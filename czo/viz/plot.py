@@ -1,0 +1,501 @@
+"""Off-screen pictures of meshes, point-wise maps and error curves (PNG, matplotlib Agg).
+
+Meshes are drawn by an orthographic projection done here and flat-shaded triangles painted
+back to front into a 2-D :class:`~matplotlib.collections.PolyCollection`.  This is the
+painter's algorithm that ``mplot3d`` uses, at the same speed, but the aspect ratio is exact,
+the lighting follows the camera, and the mesh fills its panel instead of sitting small inside
+``mplot3d``'s fixed margins around its 3-D box.  Nothing here uses pyplot or the global
+backend: every figure is a :class:`matplotlib.figure.Figure` with its own ``FigureCanvasAgg``,
+so importing or calling czo never changes the user's backend.
+
+Maps follow ``docs/conventions.md``: colours live on the source and are pulled back to the
+target through ``p2p_target_to_source`` (length ``target.n_vertices``), i.e.
+``colors_target = colors_source[p2p_target_to_source]``.  A good map therefore paints each
+target region with the colour of the source region it corresponds to.
+
+The camera is shared by all panels of a picture.  By default it is chosen from the first
+mesh: its principal axes are rotated so that the largest is horizontal, the second points
+up and the view looks (slightly from above and the side) along the smallest one.  Pass
+``view=(elev, azim)`` (degrees, matplotlib's convention, z up) to use the meshes' own
+coordinates instead.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import PolyCollection
+from matplotlib.figure import Figure
+from scipy.stats import rankdata
+
+from czo.geometry.mesh import Mesh
+from czo.io.atomic import atomic_write
+
+__all__ = [
+    "vertex_colors",
+    "checker_colors",
+    "transfer_colors",
+    "render_meshes",
+    "render_color_transfer",
+    "render_map_grid",
+    "plot_error_curves",
+]
+
+_DPI = 100
+_AUTO_VIEW = (12.0, -72.0)  # a little above and to the side of the smallest principal axis
+_LIGHT = np.array([-0.35, 0.5, 0.8]) / np.linalg.norm([-0.35, 0.5, 0.8])  # screen frame
+_AMBIENT = 0.3
+_SATURATION = 1.5
+_PANEL_HEIGHT_PX = 360
+_TITLE_PX = 34
+_TITLE_FONTSIZE = 13
+
+
+def _principal_axes(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid ``(3,)`` and principal axes ``(3, 3)`` (rows, decreasing variance).
+
+    Each axis is signed so that its largest component is positive, which keeps the result
+    deterministic and keeps an axis-aligned "up" pointing up.
+    """
+    center = vertices.mean(axis=0)
+    _, _, vt = np.linalg.svd(vertices - center, full_matrices=False)
+    signs = np.sign(vt[np.arange(3), np.abs(vt).argmax(axis=1)])
+    return center, vt * signs[:, None]
+
+
+def _normalised_coordinates(mesh: Mesh) -> np.ndarray:
+    """Vertices in the mesh's principal frame, each axis min-max scaled to ``[0, 1]``."""
+    center, axes = _principal_axes(mesh.vertices)
+    x = (mesh.vertices - center) @ axes.T
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    return (x - lo) / np.where(hi > lo, hi - lo, 1.0)
+
+
+def vertex_colors(mesh: Mesh) -> np.ndarray:
+    """Smooth, distinctive per-vertex colours from the mesh's normalised coordinates.
+
+    The principal coordinates (largest variance first) become red, green and blue.  Each is
+    the average of its min-max scaling and its rank scaling (so that a long thin part, like a
+    tail, does not squeeze the rest into a narrow band of colour); saturation is then raised
+    and black avoided so that the shading stays visible.
+
+    Parameters
+    ----------
+    mesh : Mesh with ``n_vertices`` vertices.
+
+    Returns
+    -------
+    colors : ndarray, shape (n_vertices, 3)
+        RGB in ``[0, 1]``.
+    """
+    t = _normalised_coordinates(mesh)
+    # Average ranks of ties keep the colours independent of the vertex numbering.
+    rank = (rankdata(t, axis=0) - 1.0) / max(mesh.n_vertices - 1, 1)
+    rgb = 0.08 + 0.9 * (0.5 * t + 0.5 * rank)
+    grey = rgb.mean(axis=1, keepdims=True)
+    return np.clip(grey + _SATURATION * (rgb - grey), 0.0, 1.0)
+
+
+def checker_colors(mesh: Mesh, n_cells: int = 10) -> np.ndarray:
+    """Vertex colours of a 3-D checkerboard laid over :func:`vertex_colors`.
+
+    Cubic cells (``n_cells`` along the largest principal axis) alternate between the smooth
+    colour and a pale version of it, so that a map shows both where regions go and how
+    much it stretches or tears them.
+
+    Parameters
+    ----------
+    mesh : Mesh with ``n_vertices`` vertices.
+    n_cells : number of cells along the largest principal axis.
+
+    Returns
+    -------
+    colors : ndarray, shape (n_vertices, 3)
+        RGB in ``[0, 1]``.
+    """
+    center, axes = _principal_axes(mesh.vertices)
+    x = (mesh.vertices - center) @ axes.T
+    cell = np.ptp(x[:, 0]) / n_cells
+    parity = np.floor((x - x.min(axis=0)) / cell).astype(np.int64).sum(axis=1) % 2
+    base = vertex_colors(mesh)
+    return np.where(parity[:, None] == 1, 0.6 + 0.4 * base, base)
+
+
+def _mesh_label(mesh: Mesh, role: str) -> str:
+    return f"{role} mesh {mesh.name!r}" if mesh.name else f"{role} mesh"
+
+
+def _check_p2p(
+    p2p_target_to_source: np.ndarray, source: Mesh, target: Mesh, arg: str
+) -> np.ndarray:
+    """Validate a map ``target -> source`` and return it as int64 ``(target.n_vertices,)``."""
+    p2p = np.asarray(p2p_target_to_source)
+    what = f"{arg} ({_mesh_label(target, 'target')} -> {_mesh_label(source, 'source')})"
+    if p2p.ndim != 1 or p2p.shape[0] != target.n_vertices:
+        raise ValueError(
+            f"{what} must have shape ({target.n_vertices},) = (target.n_vertices,), got {p2p.shape}"
+        )
+    if not np.issubdtype(p2p.dtype, np.integer):
+        raise ValueError(f"{what} must hold integer vertex indices, got dtype {p2p.dtype}")
+    lo, hi = int(p2p.min()), int(p2p.max())
+    if lo < 0 or hi >= source.n_vertices:
+        raise ValueError(
+            f"{what} indices out of range [0, {source.n_vertices - 1}] of the source "
+            f"(min {lo}, max {hi})"
+        )
+    return p2p.astype(np.int64, copy=False)
+
+
+def _texture_colors(mesh: Mesh, texture: str) -> np.ndarray:
+    if texture == "color":
+        return vertex_colors(mesh)
+    if texture == "checker":
+        return checker_colors(mesh)
+    raise ValueError(f"unknown texture {texture!r} (use 'color' or 'checker')")
+
+
+def transfer_colors(
+    source: Mesh,
+    target: Mesh,
+    p2p_target_to_source: np.ndarray,
+    *,
+    texture: str = "color",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Colour the source and pull the colours back to the target through the map.
+
+    Parameters
+    ----------
+    source : Mesh with ``n_s`` vertices, the one that is coloured.
+    target : Mesh with ``n_t`` vertices.
+    p2p_target_to_source : int ndarray, shape (n_t,)
+        Vertex ``q`` of the target goes to vertex ``p2p_target_to_source[q]`` of the source.
+    texture : ``"color"`` (:func:`vertex_colors`) or ``"checker"`` (:func:`checker_colors`).
+
+    Returns
+    -------
+    colors_source : ndarray, shape (n_s, 3)
+    colors_target : ndarray, shape (n_t, 3)
+        ``colors_source[p2p_target_to_source]``.
+
+    Raises
+    ------
+    ValueError
+        For a map of the wrong length or with indices out of range (the message names both
+        meshes), or an unknown ``texture``.
+    """
+    p2p = _check_p2p(p2p_target_to_source, source, target, "p2p_target_to_source")
+    colors_source = _texture_colors(source, texture)
+    return colors_source, colors_source[p2p]
+
+
+def _view_basis(elev: float, azim: float) -> np.ndarray:
+    """Rows: screen right, screen up, towards the eye (a right-handed frame), for z up."""
+    el, az = math.radians(elev), math.radians(azim)
+    eye = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    right = np.array([-math.sin(az), math.cos(az), 0.0])
+    return np.stack([right, np.cross(eye, right), eye])
+
+
+def _camera(first: Mesh, view: tuple[float, float] | None) -> np.ndarray:
+    """World -> screen rotation ``(3, 3)``: rows are screen right, up and towards the eye."""
+    if view is not None:
+        return _view_basis(*view)
+    _, axes = _principal_axes(first.vertices)
+    # Largest principal axis -> x, second -> z (up), smallest -> y (depth); keep it a proper
+    # rotation, or the picture would be mirrored.
+    world = np.stack([axes[0], axes[2], axes[1]])
+    if np.linalg.det(world) < 0:
+        world[1] *= -1
+    return _view_basis(*_AUTO_VIEW) @ world
+
+
+def _shaded_face_colors(p: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> np.ndarray:
+    """Mean vertex colour of each face times two-sided Lambert shading, shape (m, 3)."""
+    v0, v1, v2 = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
+    n = np.cross(v1 - v0, v2 - v0)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    # Two-sided: orientation of the input meshes is not guaranteed consistent.
+    shade = _AMBIENT + (1.0 - _AMBIENT) * np.abs(n @ _LIGHT)
+    return np.clip(colors[faces].mean(axis=1) * shade[:, None], 0.0, 1.0)
+
+
+def _check_colors(colors: np.ndarray, mesh: Mesh, i: int) -> np.ndarray:
+    colors = np.asarray(colors, dtype=np.float64)
+    if colors.shape != (mesh.n_vertices, 3):
+        raise ValueError(
+            f"colors[{i}] for {_mesh_label(mesh, 'the')} must have shape "
+            f"({mesh.n_vertices}, 3), got {colors.shape}"
+        )
+    if not np.isfinite(colors).all():
+        raise ValueError(f"colors[{i}] for {_mesh_label(mesh, 'the')} has non-finite values")
+    return colors
+
+
+def _save_png(fig: Figure, path: str | os.PathLike) -> Path:
+    """Write the figure as PNG atomically: a temporary file in the same folder, then rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write(path, FigureCanvasAgg(fig).print_png)
+
+
+def render_meshes(
+    meshes: Sequence[Mesh],
+    colors: Sequence[np.ndarray],
+    path: str | os.PathLike,
+    titles: Sequence[str] | None = None,
+    *,
+    view: tuple[float, float] | None = None,
+    size_px: tuple[int, int] | None = None,
+    ncols: int | None = None,
+) -> Path:
+    """Render meshes side by side (or in a grid), coloured per vertex, to a PNG file.
+
+    Faces get the mean colour of their vertices times Lambert shading from a light fixed
+    relative to the camera.  All panels share one camera and one scale, so relative sizes
+    are kept.
+
+    Parameters
+    ----------
+    meshes : sequence of Mesh, the ``i``-th with ``n_i`` vertices.
+    colors : sequence of ndarray, the ``i``-th of shape (n_i, 3)
+        RGB in ``[0, 1]`` (clipped) per vertex.
+    path : output PNG file; its folder is created if needed.
+    titles : one title per mesh; default the mesh names.
+    view : ``(elev, azim)`` in degrees in the meshes' coordinates (z up); default a view
+        along the smallest principal axis of the first mesh (see the module docstring).
+    size_px : ``(width, height)`` of the image in pixels; default from the panel count and
+        the meshes' projected aspect ratio.
+    ncols : panels per row; default all in one row.
+
+    Returns
+    -------
+    Path of the written PNG.
+    """
+    meshes = list(meshes)
+    if not meshes:
+        raise ValueError("render_meshes needs at least one mesh")
+    if len(colors) != len(meshes):
+        raise ValueError(f"got {len(colors)} color arrays for {len(meshes)} meshes")
+    titles = [m.name for m in meshes] if titles is None else list(titles)
+    if len(titles) != len(meshes):
+        raise ValueError(f"got {len(titles)} titles for {len(meshes)} meshes")
+    colors = [_check_colors(c, m, i) for i, (c, m) in enumerate(zip(colors, meshes, strict=True))]
+
+    rot = _camera(meshes[0], view)
+    projected = []
+    for m in meshes:
+        p = m.vertices @ rot.T
+        p -= (p.min(axis=0) + p.max(axis=0)) / 2  # centre each mesh in its panel
+        projected.append(p)
+    half = 1.04 * np.max([np.abs(p[:, :2]).max(axis=0) for p in projected], axis=0)
+    # A flat mesh seen edge on has zero height; keep the axis limits non-degenerate.
+    half = np.maximum(half, 1e-12 * half.max() + 1e-300)
+
+    ncols = len(meshes) if ncols is None else max(1, min(ncols, len(meshes)))
+    nrows = math.ceil(len(meshes) / ncols)
+    if size_px is None:
+        aspect = float(np.clip(half[0] / half[1], 0.6, 1.8))
+        size_px = (
+            ncols * round(aspect * _PANEL_HEIGHT_PX),
+            nrows * (_PANEL_HEIGHT_PX + _TITLE_PX),
+        )
+    width, height = int(size_px[0]), int(size_px[1])
+    fig = Figure(figsize=(width / _DPI, height / _DPI), dpi=_DPI, facecolor="white")
+    title_frac = min(_TITLE_PX / (height / nrows), 0.3)
+
+    for i, (m, p, c, title) in enumerate(zip(meshes, projected, colors, titles, strict=True)):
+        row, col = divmod(i, ncols)
+        left, top = col / ncols, 1.0 - row / nrows
+        ax = fig.add_axes((left, top - 1.0 / nrows, 1.0 / ncols, (1.0 - title_frac) / nrows))
+        ax.set_axis_off()
+        ax.set_xlim(-half[0], half[0])
+        ax.set_ylim(-half[1], half[1])
+        ax.set_aspect("equal", adjustable="box")
+        face_rgb = _shaded_face_colors(p, m.faces, c)
+        order = np.argsort(p[m.faces, 2].mean(axis=1), kind="stable")  # far to near
+        tris = p[:, :2][m.faces[order]]
+        # Edges in the face colour hide the hairline seams antialiasing leaves between faces.
+        ax.add_collection(
+            PolyCollection(
+                tris,
+                facecolors=face_rgb[order],
+                edgecolors=face_rgb[order],
+                linewidths=0.3,
+                antialiased=True,
+            )
+        )
+        if title:
+            fig.text(
+                left + 0.5 / ncols,
+                top - 0.15 * title_frac / nrows,
+                title,
+                ha="center",
+                va="top",
+                fontsize=_TITLE_FONTSIZE,
+            )
+    return _save_png(fig, path)
+
+
+def render_color_transfer(
+    source: Mesh,
+    target: Mesh,
+    p2p_target_to_source: np.ndarray,
+    path: str | os.PathLike,
+    *,
+    titles: Sequence[str] = ("source", "target"),
+    texture: str = "color",
+    view: tuple[float, float] | None = None,
+    size_px: tuple[int, int] | None = None,
+) -> Path:
+    """Picture of a map as colour transfer: the coloured source beside the pulled-back target.
+
+    Parameters
+    ----------
+    source : Mesh with ``n_s`` vertices, coloured by ``texture``.
+    target : Mesh with ``n_t`` vertices, coloured by ``colors_source[p2p_target_to_source]``.
+    p2p_target_to_source : int ndarray, shape (n_t,)
+        Vertex ``q`` of the target goes to vertex ``p2p_target_to_source[q]`` of the source.
+    path : output PNG file.
+    titles : the two panel titles.
+    texture : ``"color"`` (smooth colours) or ``"checker"`` (checkerboard over them).
+    view, size_px : as in :func:`render_meshes`.
+
+    Returns
+    -------
+    Path of the written PNG.
+
+    Raises
+    ------
+    ValueError
+        For a map of the wrong length or with indices out of range; the message names both
+        meshes.
+    """
+    colors_source, colors_target = transfer_colors(
+        source, target, p2p_target_to_source, texture=texture
+    )
+    return render_meshes(
+        [source, target],
+        [colors_source, colors_target],
+        path,
+        titles,
+        view=view,
+        size_px=size_px,
+    )
+
+
+def render_map_grid(
+    source: Mesh,
+    targets: Sequence[Mesh],
+    p2p_targets_to_source: Sequence[np.ndarray],
+    path: str | os.PathLike,
+    titles: Sequence[str] | None = None,
+    *,
+    texture: str = "color",
+    ncols: int | None = None,
+    view: tuple[float, float] | None = None,
+    size_px: tuple[int, int] | None = None,
+) -> Path:
+    """Grid picture of maps from many targets to one source (e.g. a collection).
+
+    The source comes first, coloured by ``texture``; each target ``j`` is coloured by
+    ``colors_source[p2p_targets_to_source[j]]``.
+
+    Parameters
+    ----------
+    source : Mesh with ``n_s`` vertices.
+    targets : sequence of Mesh, the ``j``-th with ``n_j`` vertices.
+    p2p_targets_to_source : sequence of int ndarray, the ``j``-th of shape (n_j,)
+        Vertex ``q`` of target ``j`` goes to vertex ``p2p_targets_to_source[j][q]`` of the
+        source.
+    path : output PNG file.
+    titles : ``1 + len(targets)`` titles (source first); default the mesh names.
+    texture : ``"color"`` or ``"checker"``, as in :func:`transfer_colors`.
+    ncols : panels per row; default about ``sqrt(1 + len(targets))``, at most 6.
+    view, size_px : as in :func:`render_meshes`.
+
+    Returns
+    -------
+    Path of the written PNG.
+    """
+    targets = list(targets)
+    if len(p2p_targets_to_source) != len(targets):
+        raise ValueError(f"got {len(p2p_targets_to_source)} maps for {len(targets)} targets")
+    colors_source = _texture_colors(source, texture)
+    colors_targets = [
+        colors_source[_check_p2p(p2p, source, target, f"p2p_targets_to_source[{j}]")]
+        for j, (target, p2p) in enumerate(zip(targets, p2p_targets_to_source, strict=True))
+    ]
+    if titles is None:
+        titles = [f"{source.name or 'source'} (source)"]
+        titles += [t.name or f"target {j}" for j, t in enumerate(targets)]
+    n = 1 + len(targets)
+    ncols = ncols or min(6, math.ceil(math.sqrt(n)))
+    return render_meshes(
+        [source, *targets],
+        [colors_source, *colors_targets],
+        path,
+        titles,
+        view=view,
+        size_px=size_px,
+        ncols=ncols,
+    )
+
+
+def plot_error_curves(
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    path: str | os.PathLike,
+    *,
+    title: str = "",
+    xlabel: str = "normalised geodesic error",
+    ylabel: str = "fraction of points",
+    mean_errors: Mapping[str, float] | None = None,
+    size_px: tuple[int, int] = (720, 540),
+) -> Path:
+    """Cumulative error curves, one line per method, to a PNG file.
+
+    Parameters
+    ----------
+    curves : method name -> ``(thresholds, fractions)``, both 1-D of the same length
+        ``(n_thresholds,)``: the fraction of points whose error is at most each threshold.
+    path : output PNG file.
+    title, xlabel, ylabel : figure texts.
+    mean_errors : method name -> mean error, shown in the legend where given.
+    size_px : ``(width, height)`` of the image in pixels.
+
+    Returns
+    -------
+    Path of the written PNG.
+    """
+    if not curves:
+        raise ValueError("plot_error_curves needs at least one curve")
+    mean_errors = mean_errors or {}
+    width, height = int(size_px[0]), int(size_px[1])
+    fig = Figure(figsize=(width / _DPI, height / _DPI), dpi=_DPI, facecolor="white")
+    ax = fig.add_subplot()
+    x_max = 0.0
+    for name, (x, y) in curves.items():
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        if x.ndim != 1 or x.shape != y.shape or x.size == 0:
+            raise ValueError(
+                f"curve {name!r}: thresholds and fractions must be 1-D of the same non-zero "
+                f"length, got shapes {x.shape} and {y.shape}"
+            )
+        label = f"{name} (mean {mean_errors[name]:.3f})" if name in mean_errors else name
+        ax.plot(x, y, linewidth=2.2, label=label)
+        x_max = max(x_max, float(x.max()))
+    ax.set_xlim(0.0, x_max if x_max > 0 else 1.0)
+    ax.set_ylim(0.0, 1.02)  # room for curves that reach 1
+    ax.grid(True, alpha=0.35)
+    ax.set_xlabel(xlabel, fontsize=13)
+    ax.set_ylabel(ylabel, fontsize=13)
+    ax.tick_params(labelsize=11)
+    if title:
+        ax.set_title(title, fontsize=14)
+    ax.legend(loc="lower right", fontsize=11, framealpha=0.9)
+    fig.tight_layout()
+    return _save_png(fig, path)
