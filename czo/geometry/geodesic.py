@@ -3,19 +3,17 @@
 :class:`GeodesicSolver` wraps :class:`potpourri3d.MeshHeatMethodDistanceSolver` with
 ``use_robust=True`` (intrinsic Delaunay triangulation with mollification), built once per
 mesh so that its two sparse factorisations are reused for every distance field.  The robust
-variant matters: on the TOSCA_r and camel meshes (about a sixth of the edges have negative
-cotangent weights) the plain cotangent heat method is off by 10-25 % in median, while the
-robust one stays within a few percent of the true distance.
+variant matters on meshes with negative cotangent weights, where the plain heat method is
+far off (docs/benchmarks.md, "Design measurements").
 
 Memory stays ``O(block * n)``: distance fields are computed and consumed a block at a time,
 never as an ``n x n`` matrix.  An optional LRU cache of distance fields (``cache_bytes``)
 lets repeated evaluations against the same shape (e.g. every test pair with the same
 target, whose ground-truth vertices are always the same) reuse fields.
 
-Speed: one distance field costs about 1.2 ms on a 5k-vertex mesh (one core).  potpourri3d
-has no batched multi-field call (``compute_distance_multisource`` is the distance to a
-*set*), and a hand-written scipy ``splu`` heat method with multi-right-hand-side solves was
-not measurably faster and lacks the intrinsic-Delaunay robustness, so this wrapper is it.
+potpourri3d has no batched multi-field call (``compute_distance_multisource`` is the
+distance to a *set*); a hand-written multi-right-hand-side heat method was no faster and
+lacks the intrinsic-Delaunay robustness, so this wrapper is it.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ Without operator terms the problem separates by rows of ``C``.  With them, the n
 equations of ``vec(C)`` (``k^2`` unknowns) are solved by conjugate gradients on the matrix
 form, preconditioned by the exact block diagonal (default), or by a dense Cholesky factor
 (``"cholesky"``, also the fallback when CG has not converged).  Measured choices of weights
-and solver: docs/benchmarks.md.
+and solver: docs/benchmarks.md, "Design measurements".
 """
 
 from __future__ import annotations

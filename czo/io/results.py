@@ -9,8 +9,8 @@ shape is documented in ``docs/results.md``.
 
 The file is written atomically (a temporary file in the destination folder, then
 ``os.replace``), so an interrupted run never leaves a half-written file under the final name.
-Embeddings are stored as float32: on the camel collection (10 shapes, 5k vertices,
-``m = 90``) every dense map computed from them equals the float64 one (100.0 % of vertices).
+Embeddings are stored as float32, which leaves the dense maps unchanged (docs/benchmarks.md,
+"Design measurements").
 """
 
 from __future__ import annotations

@@ -5,9 +5,9 @@ For queries ``X (n_x, d)`` and points ``Y (n_y, d)`` the nearest point minimises
 ``[X, 1] @ [-2 Y, ||y||^2].T`` per tile, so the work is a GEMM plus one ``argmin`` pass.
 Query-row by point-column tiles keep the score block in cache and memory bounded.
 
-Why not trees or graphs: at d >= 30, KD-trees (scipy, sklearn, pykdtree) measured 3–70x
-slower here, and approximate indexes lose 15–80 % recall on cross-shape spectral
-embeddings.
+Exact search, because trees are slower at these dimensions and approximate indexes lose
+recall on cross-shape spectral embeddings (measurements: docs/benchmarks.md, "Design
+measurements").
 
 ``dtype=np.float64`` (default) is exact up to float64 rounding of the expansion (relative
 ~1e-12 of ``||y||^2``); ``dtype=np.float32`` is about twice as fast but can swap near-ties.
@@ -23,7 +23,7 @@ from threadpoolctl import threadpool_limits
 
 __all__ = ["nearest_neighbors", "mutual_nearest_neighbors"]
 
-# Tile sizes measured on this 2-core machine (d = 100): a 1024 x 2048 float64 score block.
+# A 1024 x 2048 float64 score block (tuned at d = 100: docs/benchmarks.md).
 _ROWS = 1024
 _COLS = 2048
 # Below this many distance evaluations thread start-up costs more than it saves.

@@ -23,17 +23,8 @@ orthonormalised (``params["orthonormalize"]``, the CZO-iso default), the final `
 too, so every shape obeys the same constraint ``Y^T Y = I``.  The leading columns
 ``Psi_j[:, :m_k]`` stand in for the CCLB at dimension ``k``: the CCLB columns are ordered
 by ascending limit-shape eigenvalue, so the first ``m_k`` of them live almost entirely in
-the first ``k`` eigenfunctions of ``S_j``: measured, ``||Y_j[:k, :m_k]||^2 /
-||Y_j[:, :m_k]||^2`` is at least 0.968 (mean 0.99) for every shape and ``k`` in 10..80 on
-the camel collection (``K = 100``), at least 0.991 on the generated one.
-
-Measured on the generated collection (8 shapes x 2000 vertices, ``k`` 10 -> 50; new shape
-linked both ways to 3 shapes; mean Euclidean error of the new shape's maps to and from all
-7 others): from smooth, globally wrong initial maps (error 0.13) the schedule gives 0.063
-against 0.131 for one solve at ``K`` (0.044 with ``step = 2``), so it is the default; from
-per-vertex random noise (error 0.034) one solve at ``K`` is slightly better (0.024 against
-0.028).  Matching against every shape after the first step, or only against the given
-neighbours, measured the same.
+the first ``k`` eigenfunctions of ``S_j``.  Why the schedule is the default, and how close
+the leading columns come to the CCLB: docs/benchmarks.md, "Design measurements".
 """
 
 from __future__ import annotations
