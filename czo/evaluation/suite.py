@@ -29,13 +29,13 @@ from threadpoolctl import threadpool_info
 
 from czo.evaluation.benchmark import (
     BenchmarkConfig,
-    _atomic_write,
     format_table,
     run_benchmark,
     write_report,
 )
 from czo.geometry.shape import prepare_shapes
 from czo.geometry.spectral import compute_basis
+from czo.io.atomic import atomic_write_text
 from czo.io.meshes import load_mesh
 from czo.maps.knn import nearest_neighbors
 from czo.parallel import n_cores
@@ -193,9 +193,9 @@ def main(argv: list[str] | None = None) -> int:
     if only is None or "foundation" in only:
         print("foundation micro-benchmarks ...", flush=True)
         res = foundation(data)
-        _atomic_write(out / "foundation.json", json.dumps(res, indent=2))
+        atomic_write_text(out / "foundation.json", json.dumps(res, indent=2))
         table = foundation_table(res)
-        _atomic_write(out / "foundation.md", table)
+        atomic_write_text(out / "foundation.md", table)
         print(table, flush=True)
     entries = SUITE + FULL if (args.full or only is not None) else SUITE
     for folder, sub, init, methods, extra in entries:
