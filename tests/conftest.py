@@ -1,4 +1,11 @@
-"""Shared fixtures: small generated meshes, and the real-data folder when present."""
+"""Shared test helpers: generated meshes, map errors, and the real-data folder when present.
+
+Markers (registered in ``pyproject.toml``; ``make test-fast`` deselects both):
+
+* ``slow``: end-to-end runs (the ``czo`` command in subprocesses, the demo, the README
+  example, the benchmark, large solvers);
+* ``real_data``: every test that uses the :func:`data_dir` fixture gets it automatically.
+"""
 
 from __future__ import annotations
 
@@ -7,8 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 from scipy.spatial import ConvexHull
 
+from czo.datasets.synthetic import SyntheticCollection
 from czo.geometry.mesh import Mesh, normalize_area
 
 
@@ -28,6 +37,19 @@ def sphere_mesh(n: int = 5000, seed: int | None = None) -> Mesh:
     flip = np.einsum("ij,ij->i", np.cross(v1 - v0, v2 - v0), v0) < 0
     faces[flip] = faces[flip][:, ::-1]
     return normalize_area(Mesh(pts, faces.astype(np.int64), name=f"sphere{n}"))
+
+
+def icosphere(subdivisions: int = 4, radius: float = 1.0, name: str = "sphere") -> Mesh:
+    """Subdivided icosahedron of ``radius`` (not area-normalised): exact symmetries."""
+    ico = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return Mesh(np.asarray(ico.vertices, float), np.asarray(ico.faces, np.int64), name=name)
+
+
+def mean_error(coll: SyntheticCollection, i: int, j: int, p2p_ij: np.ndarray) -> float:
+    """Mean Euclidean distance on ``S_j`` between the images of ``p2p_ij : S_i -> S_j``
+    (length ``n_i``) and the true images (unit-area shapes)."""
+    v = coll.meshes[j].vertices
+    return float(np.linalg.norm(v[p2p_ij] - v[coll.ground_truth(i, j)], axis=1).mean())
 
 
 @pytest.fixture(scope="session")
@@ -53,3 +75,10 @@ def _isolated_cache(tmp_path_factory):
     if "CZO_CACHE" not in os.environ:
         os.environ["CZO_CACHE"] = str(tmp_path_factory.mktemp("czo_cache"))
     yield
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark every test that needs the real data (through :func:`data_dir`) ``real_data``."""
+    for item in items:
+        if "data_dir" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.real_data)

@@ -9,6 +9,8 @@ from czo.datasets.synthetic import make_collection, write_collection
 from czo.evaluation.benchmark import BenchmarkConfig, run_benchmark, write_report
 from czo.io.mapfiles import write_p2p
 
+pytestmark = pytest.mark.slow  # end to end: benchmark runs on a dataset folder
+
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):

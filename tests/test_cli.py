@@ -22,6 +22,9 @@ from czo.datasets.synthetic import make_collection, write_collection
 from czo.io.mapfiles import read_p2p, write_p2p
 from czo.io.results import read_result
 
+pytestmark = pytest.mark.slow  # end to end: the czo command in subprocesses
+
+
 N_OLD = 5  # shapes synchronised first; shape N_OLD is added later
 SCHEDULE = "10:40:5"
 SAMPLES = "500"

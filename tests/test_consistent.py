@@ -7,6 +7,7 @@ from czo.geometry.shape import prepare_shapes
 from czo.maps.network import MapNetwork
 from czo.sync.consistent import ConsistentZoomOut, pairwise_czo, symmetrize
 from czo.sync.zoomout import zoomout
+from tests.conftest import mean_error
 
 N_SHAPES = 7
 SCHEDULE = dict(k_init=10, k_final=50, step=5)
@@ -31,11 +32,6 @@ def sparse_noisy_network(coll, bad_fraction=0.25, seed=0):
         for t, e in enumerate(edges)
     }
     return maps, {edges[t] for t in bad}
-
-
-def mean_error(coll, i, j, p2p_ij):
-    v = coll.meshes[j].vertices
-    return np.linalg.norm(v[p2p_ij] - v[coll.ground_truth(i, j)], axis=1).mean()
 
 
 @pytest.fixture(scope="module")
@@ -184,6 +180,7 @@ def test_schedule_and_size_validation(collection):
         ConsistentZoomOut(k_init=30, k_final=20)
 
 
+@pytest.mark.slow
 def test_dask_executor_gives_the_same_result(collection):
     distributed = pytest.importorskip("distributed")
     coll, shapes = collection

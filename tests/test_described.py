@@ -3,7 +3,6 @@ here and on the real benchmark data (``$CZO_DATA``, skipped when absent)."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -398,25 +397,14 @@ def test_no_symmetric_ground_truth(tmp_path):
 # ---- real benchmark data ------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def data_root() -> Path:
-    value = os.environ.get("CZO_DATA")
-    if not value:
-        pytest.skip("CZO_DATA is not set (folder of the real benchmark datasets)")
-    root = Path(value)
-    if not root.is_dir():
-        pytest.skip(f"CZO_DATA={value} is not a folder")
-    return root
+def real(data_dir: Path, sub: str):
+    if not (data_dir / sub / "dataset.toml").is_file():
+        pytest.skip(f"{data_dir / sub} has no dataset.toml")
+    return load_dataset(data_dir / sub)
 
 
-def real(data_root: Path, sub: str):
-    if not (data_root / sub / "dataset.toml").is_file():
-        pytest.skip(f"{data_root / sub} has no dataset.toml")
-    return load_dataset(data_root / sub)
-
-
-def test_real_tosca(data_root):
-    ds = real(data_root, "tosca_r")
+def test_real_tosca(data_dir):
+    ds = real(data_dir, "tosca_r")
     assert len(ds.shape_names) == 76
     assert sorted(ds.collections) == [
         "cat", "centaur", "david", "dog", "horse", "michael", "victoria", "wolf"
@@ -437,8 +425,8 @@ def test_real_tosca(data_root):
     assert p2p.max() < ds.n_vertices("cat1")
 
 
-def test_real_faust(data_root):
-    ds = real(data_root, "faust_r")
+def test_real_faust(data_dir):
+    ds = real(data_dir, "faust_r")
     assert len(ds.shape_names) == 100 and len(ds.pairs) == 300
     assert list(ds.collections) == ["faust_r"]
     assert ds.init_map_sets == []
@@ -447,8 +435,8 @@ def test_real_faust(data_root):
     assert not np.array_equal(ds.gt_ids("tr_reg_000"), ds.gt_ids("tr_reg_000", symmetric=True))
 
 
-def test_real_camel(data_root):
-    ds = real(data_root, "camel_gallop")
+def test_real_camel(data_dir):
+    ds = real(data_dir, "camel_gallop")
     assert len(ds.shape_names) == 10 and ds.gt_kind is None and ds.pairs is None
     edges = ds.init_edges("given")
     assert len(edges) == 30
@@ -458,8 +446,8 @@ def test_real_camel(data_root):
 
 
 @pytest.mark.parametrize("cls, n_landmarks", [("fourleg", 21), ("human", 36)])
-def test_real_shrec07(data_root, cls, n_landmarks):
-    ds = real(data_root, f"shrec07/{cls}")
+def test_real_shrec07(data_dir, cls, n_landmarks):
+    ds = real(data_dir, f"shrec07/{cls}")
     assert len(ds.shape_names) == 20 and ds.gt_kind == "landmarks"
     assert len(ds.landmark_names) == n_landmarks
     ds.validate_ground_truth()

@@ -5,16 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import trimesh
 
 from czo.geometry import geodesic
 from czo.geometry.geodesic import GeodesicSolver
 from czo.geometry.mesh import Mesh
-
-
-def sphere(subdivisions: int = 4, radius: float = 1.0) -> Mesh:
-    ico = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
-    return Mesh(np.asarray(ico.vertices, float), np.asarray(ico.faces, np.int64), name="sphere")
+from tests.conftest import icosphere
 
 
 def great_circle(mesh: Mesh, a: np.ndarray, b: np.ndarray, radius: float = 1.0) -> np.ndarray:
@@ -25,7 +20,7 @@ def great_circle(mesh: Mesh, a: np.ndarray, b: np.ndarray, radius: float = 1.0) 
 
 @pytest.fixture(scope="module")
 def unit_sphere():
-    mesh = sphere()
+    mesh = icosphere()
     return mesh, GeodesicSolver(mesh)
 
 
@@ -43,7 +38,7 @@ def test_sphere_distances_match_great_circles(unit_sphere):
 
 
 def test_distances_scale_with_the_mesh():
-    small, big = sphere(3), sphere(3, radius=2.5)
+    small, big = icosphere(3), icosphere(3, radius=2.5)
     d_small = GeodesicSolver(small).distances_from(np.array([5]))
     d_big = GeodesicSolver(big).distances_from(np.array([5]))
     np.testing.assert_allclose(d_big, 2.5 * d_small, rtol=1e-6, atol=1e-9)
@@ -89,7 +84,7 @@ class CountingSolver:
 
 
 def test_cache_reuses_fields_and_stays_bounded():
-    mesh = sphere(3)
+    mesh = icosphere(3)
     plain = GeodesicSolver(mesh)
     cached = GeodesicSolver(mesh, cache_bytes=10 * 8 * mesh.n_vertices)  # 10 fields
     counter = cached._solver = CountingSolver(cached._solver)

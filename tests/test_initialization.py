@@ -20,6 +20,7 @@ from czo.initial_maps.rigid import init_rigid
 from czo.maps.convert import p2p_from_fmap
 from czo.maps.topology import complete_graph
 from czo.sync.zoomout import zoomout
+from tests.conftest import mean_error
 
 K_BASIS = 80
 
@@ -39,12 +40,6 @@ def five_landmarks(coll) -> list[np.ndarray]:
     template = coll.template_correspondence(200)
     pick = farthest_point_sampling(coll.meshes[0].vertices[template[0]], 5, seed=0)
     return [t[pick] for t in template]
-
-
-def mean_error(coll, i: int, j: int, p2p_ij: np.ndarray) -> float:
-    """Mean Euclidean distance on ``S_j`` between the images and the true images."""
-    v = coll.meshes[j].vertices
-    return float(np.linalg.norm(v[p2p_ij] - v[coll.ground_truth(i, j)], axis=1).mean())
 
 
 # ---- the functional map problem -------------------------------------------------------------

@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
-import trimesh
 from scipy.spatial import cKDTree
 
 from czo.evaluation.metrics import (
@@ -21,11 +17,7 @@ from czo.evaluation.metrics import (
 )
 from czo.geometry.geodesic import GeodesicSolver
 from czo.geometry.mesh import Mesh
-
-
-def sphere(radius: float = 1.0, name: str = "sphere") -> Mesh:
-    ico = trimesh.creation.icosphere(subdivisions=4, radius=radius)
-    return Mesh(np.asarray(ico.vertices, float), np.asarray(ico.faces, np.int64), name=name)
+from tests.conftest import icosphere
 
 
 def rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -46,7 +38,7 @@ def great_circle(u: np.ndarray, v: np.ndarray, radius: float) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def big_sphere():
-    mesh = sphere(radius=2.0, name="big sphere")
+    mesh = icosphere(radius=2.0, name="big sphere")
     return mesh, GeodesicSolver(mesh)
 
 
@@ -82,14 +74,14 @@ def test_geodesic_error_of_a_small_rotation(big_sphere):
 
 
 def test_perfect_map_has_zero_error_and_solver_is_optional():
-    mesh = sphere(name="s")
+    mesh = icosphere(name="s")
     ids = np.arange(0, mesh.n_vertices, 50)
     err = geodesic_error(mesh, np.arange(mesh.n_vertices), ids, ids)
     np.testing.assert_allclose(err, 0.0, atol=1e-9)
 
 
 def test_caching_solver_reuses_ground_truth_fields():
-    mesh = sphere(name="s")
+    mesh = icosphere(name="s")
     solver = GeodesicSolver(mesh, cache_bytes=2**24)
     plain = GeodesicSolver(mesh)
     ids = np.arange(0, mesh.n_vertices, 40)
@@ -143,7 +135,7 @@ def test_geodesic_error_validation(big_sphere):
         geodesic_error(mesh, ok.astype(float), ids, ids, solver)
     with pytest.raises(ValueError, match="mirrored ground-truth ids on big sphere: has 4"):
         symmetric_geodesic_error(mesh, ok, ids, ids, ids[:4], solver)
-    other = sphere(name="other")
+    other = icosphere(name="other")
     small = Mesh(other.vertices[:100], other.faces[:10], name="other")
     with pytest.raises(ValueError, match="built for 'big sphere'.*not for target 'other'"):
         geodesic_error(small, ok[:100], ids, ids, solver)
@@ -163,7 +155,7 @@ def triangle():
 
 
 def test_bijectivity_of_a_permutation_and_its_inverse_is_zero():
-    mesh = sphere(name="s")
+    mesh = icosphere(name="s")
     perm = np.random.default_rng(0).permutation(mesh.n_vertices)
     np.testing.assert_array_equal(bijectivity_error(mesh, perm, np.argsort(perm)), 0.0)
 
@@ -196,7 +188,7 @@ def test_compose_direction():
 
 
 def test_consistent_cycles_have_zero_error():
-    mesh = sphere(name="s")
+    mesh = icosphere(name="s")
     n = mesh.n_vertices
     rng = np.random.default_rng(3)
     p2p_12, p2p_23, p2p_34 = (rng.permutation(n) for _ in range(3))
@@ -261,13 +253,12 @@ def test_cumulative_curve_validation():
 # ---- real data --------------------------------------------------------------------------
 
 
-def test_real_tosca_initial_map_error():
-    value = os.environ.get("CZO_DATA")
-    if not value or not (Path(value) / "tosca_r" / "dataset.toml").is_file():
-        pytest.skip("CZO_DATA is not set or has no tosca_r (folder of the real benchmark data)")
+def test_real_tosca_initial_map_error(data_dir):
+    if not (data_dir / "tosca_r" / "dataset.toml").is_file():
+        pytest.skip(f"no tosca_r in {data_dir}")
     from czo.datasets.described import load_dataset
 
-    ds = load_dataset(Path(value) / "tosca_r")
+    ds = load_dataset(data_dir / "tosca_r")
     target = ds.load_mesh("cat1")
     p2p = ds.init_map("WKSini_direct", "cat0", "cat1")
     ids_a, ids_b = ds.gt_correspondence("cat0", "cat1")

@@ -212,6 +212,7 @@ def test_plot_error_curves_three_methods(tmp_path):
     assert_picture(path, (720, 540))
 
 
+@pytest.mark.slow
 def test_rendering_leaves_the_pyplot_backend_alone(tmp_path):
     code = (
         "import sys, numpy as np\n"

@@ -4,6 +4,9 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pytest
+
+pytestmark = pytest.mark.slow  # end to end: the README example on a generated collection
 
 
 def test_readme_example_runs_and_maps_any_pair():

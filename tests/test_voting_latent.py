@@ -76,6 +76,7 @@ def test_latent_bases_of_a_consistent_network():
             np.testing.assert_allclose(C @ other[i], other[j], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_large_network_solver_matches_dense_eigh_on_a_noisy_network():
     # Sparse noisy network (ring + chords): no clean spectral gap, as on real data.
     n, k = 30, 12

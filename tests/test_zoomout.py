@@ -4,12 +4,7 @@ import pytest
 from czo.datasets.synthetic import make_pair
 from czo.geometry.spectral import compute_basis
 from czo.sync.zoomout import dimension_schedule, zoomout
-
-
-def mean_error(coll, i, j, p2p_ij):
-    """Mean Euclidean distance on S_j between the mapped and the true image (area 1)."""
-    v = coll.meshes[j].vertices
-    return np.linalg.norm(v[p2p_ij] - v[coll.ground_truth(i, j)], axis=1).mean()
+from tests.conftest import mean_error
 
 
 @pytest.fixture(scope="module")
