@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from czo.datasets.surface import rest_surface
 from czo.datasets.synthetic import (
     SyntheticCollection,
     make_collection,
     make_pair,
-    rest_surface,
     write_collection,
 )
 from czo.geometry.spectral import compute_basis

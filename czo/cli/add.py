@@ -10,12 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from czo.cli.common import CLIError, check_out, format_error, parse_schedule
-from czo.datasets.described import _parse_edge_path
 from czo.evaluation.metrics import bijectivity_error
 from czo.evaluation.summary import CachedMaps
 from czo.geometry.mesh import Mesh
 from czo.geometry.shape import prepare_shapes
-from czo.io.folders import map_files
+from czo.io.folders import map_file_readings, map_files
 from czo.io.mapfiles import read_p2p
 from czo.io.meshes import load_mesh
 from czo.io.results import read_result, save_result
@@ -31,7 +30,7 @@ def _add_maps(
     if spec.is_dir():
         files = map_files(spec, known)
     elif spec.is_file():
-        readings = _parse_edge_path(spec.name, ("", "_", spec.suffix), True, dict.fromkeys(known))
+        readings = map_file_readings(spec, known)
         if len(readings) != 1:
             raise CLIError(
                 f"{spec}: name the map file {new.name}_TARGET.map or SOURCE_{new.name}.map "

@@ -13,7 +13,8 @@ from tqdm import tqdm
 from czo.baselines import EdgeMapsResult
 from czo.errors import CZOError, NetworkError
 from czo.geometry.mesh import Mesh, mesh_hash
-from czo.io.meshes import MESH_SUFFIXES, load_mesh
+from czo.io.folders import find_meshes, unique_stems
+from czo.io.meshes import load_mesh
 from czo.io.results import ResultMeta, file_sha256
 from czo.maps.topology import complete_graph, edges_from_list, knn_graph
 from czo.sync.consistent import CZOResult
@@ -108,11 +109,10 @@ def map_of(result: CZOResult | EdgeMapsResult, i: int, j: int) -> np.ndarray:
 
 
 def _find_in(folder: Path, name: str) -> Path:
-    for suffix in MESH_SUFFIXES:
-        for cand in (folder / f"{name}{suffix}", folder / f"{name}{suffix.upper()}"):
-            if cand.is_file():
-                return cand
-    raise CLIError(f"no mesh file for shape {name!r} in {folder}")
+    path = unique_stems(find_meshes(folder)).get(name)
+    if path is None:
+        raise CLIError(f"no mesh file for shape {name!r} in {folder}")
+    return path
 
 
 def load_result_mesh(meta: ResultMeta, i: int, mesh_dir: str | Path | None = None) -> Mesh:

@@ -9,18 +9,33 @@ vertex) or ``.npy``; landmark files ``{name}.vts``.  Problems raise
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Container, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from czo.datasets.described import _parse_edge_path
 from czo.errors import InputError
 from czo.geometry.mesh import Mesh
 from czo.io.mapfiles import read_landmarks, read_p2p
 from czo.io.meshes import MESH_SUFFIXES, load_mesh
 
 MAP_SUFFIXES = (".map", ".npy")
+
+
+def unique_stems(paths: Iterable[Path]) -> dict[str, Path]:
+    """``{stem: path}`` of mesh files, in the given order; shape name = file stem.
+
+    Raises
+    ------
+    InputError
+        Two files with the same stem (``cat0.off`` and ``cat0.ply``), naming both.
+    """
+    seen: dict[str, Path] = {}
+    for p in paths:
+        if p.stem in seen:
+            raise InputError(f"two meshes named {p.stem!r}: {seen[p.stem]} and {p}")
+        seen[p.stem] = p
+    return seen
 
 
 def find_meshes(folder: str | Path) -> list[Path]:
@@ -37,11 +52,7 @@ def find_meshes(folder: str | Path) -> list[Path]:
     paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
     if not paths:
         raise InputError(f"no OFF, OBJ or PLY mesh in {folder}")
-    seen: dict[str, Path] = {}
-    for p in paths:
-        if p.stem in seen:
-            raise InputError(f"two meshes named {p.stem!r}: {seen[p.stem]} and {p}")
-        seen[p.stem] = p
+    unique_stems(paths)
     return paths
 
 
@@ -53,6 +64,43 @@ def load_meshes(
     return [load_mesh(p, normalize=True) for p in items]
 
 
+def edge_readings(
+    rel: str, parts: tuple[str, str, str], source_first: bool, known: Container[str]
+) -> list[tuple[str, str]]:
+    """All ``(source, target)`` readings of a file name ``rel`` = ``P0 X P1 Y P2``.
+
+    Parameters
+    ----------
+    rel : the file's path (POSIX, relative to where the pattern is rooted).
+    parts : the pattern's fixed parts ``(P0, P1, P2)`` around its two names.
+    source_first : whether ``X`` is the source (else ``Y`` is).
+    known : the known shape names.
+
+    Returns
+    -------
+    Every ``(source, target)`` with both names known; names may contain the separator
+    ``P1``, so there can be several (an ambiguous name) or none (no pair of known shapes).
+    """
+    p0, p1, p2 = parts
+    if not (rel.startswith(p0) and rel.endswith(p2)) or len(rel) < len(p0) + len(p2):
+        return []
+    middle = rel[len(p0) : len(rel) - len(p2)]
+    readings = []
+    # Names may contain the separator, so try every place it occurs.
+    for i in range(1, len(middle)):
+        if middle.startswith(p1, i) and i + len(p1) < len(middle):
+            x, y = middle[:i], middle[i + len(p1) :]
+            if x in known and y in known:
+                readings.append((x, y) if source_first else (y, x))
+    return readings
+
+
+def map_file_readings(path: Path, known: Container[str]) -> list[tuple[str, str]]:
+    """Every ``(source, target)`` of known shapes that a file name ``{source}_{target}.map``
+    (or ``.npy``) reads as: none, one, or several for an ambiguous name."""
+    return edge_readings(path.name, ("", "_", path.suffix), True, known)
+
+
 def map_files(folder: Path, known: Sequence[str]) -> dict[tuple[str, str], Path]:
     """``{(source, target): path}`` of the ``{source}_{target}.map|.npy`` files in ``folder``.
 
@@ -60,13 +108,13 @@ def map_files(folder: Path, known: Sequence[str]) -> dict[tuple[str, str], Path]
     dataset loader's parser; a name that reads two ways is an error, one that names no pair
     of known shapes is skipped with a warning.
     """
-    names = dict.fromkeys(known, "")
+    names = set(known)
     found: dict[tuple[str, str], Path] = {}
     skipped = []
     for path in sorted(folder.iterdir()):
         if not path.is_file() or path.suffix.lower() not in MAP_SUFFIXES:
             continue
-        readings = _parse_edge_path(path.name, ("", "_", path.suffix), True, names)
+        readings = map_file_readings(path, names)
         if not readings:
             skipped.append(path.name)
             continue
