@@ -26,7 +26,8 @@ class MeshError(CZOError):
 
 
 class MapError(CZOError):
-    """A point-wise or functional map that does not fit its shapes; names the edge or file."""
+    """A map or index array (vertex ids, landmarks, ground truth) that does not fit its
+    shapes; names the edge, array or file (:func:`czo.validation.check_indices`)."""
 
 
 class NetworkError(CZOError):

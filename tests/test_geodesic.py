@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from czo.errors import MapError
 from czo.geometry import geodesic
 from czo.geometry.geodesic import GeodesicSolver
 from czo.geometry.mesh import Mesh
@@ -118,15 +119,15 @@ def test_forced_source_side(unit_sphere):
 
 def test_validation(unit_sphere):
     mesh, solver = unit_sphere
-    with pytest.raises(ValueError, match=r"sphere: sources out of range \[0, 2561\]"):
+    with pytest.raises(MapError, match=r"sphere: sources: values out of range \[0, 2561\]"):
         solver.distances_from(np.array([0, mesh.n_vertices]))
-    with pytest.raises(ValueError, match="sphere: sources must be integers"):
+    with pytest.raises(MapError, match="sphere: sources: expected integer indices"):
         solver.distances_from(np.array([0.5]))
-    with pytest.raises(ValueError, match="must be 1-D"):
+    with pytest.raises(MapError, match="sphere: sources: expected a 1-D index array"):
         solver.distances_from(np.zeros((2, 2), dtype=int))
     with pytest.raises(ValueError, match="differ in length"):
         solver.pairwise(np.array([0, 1]), np.array([0]))
-    with pytest.raises(ValueError, match="b_ids out of range"):
+    with pytest.raises(MapError, match="b_ids: values out of range"):
         solver.pairwise(np.array([0]), np.array([-1]))
     assert solver.distances_from(np.array([], dtype=int)).shape == (0, mesh.n_vertices)
     assert "sphere" in repr(solver)

@@ -58,11 +58,13 @@ def test_embedding_map_and_composition(permuted_pair):
 
 
 def test_check_p2p_errors():
-    with pytest.raises(MapError, match=r"expected \(4,\)"):
+    with pytest.raises(
+        MapError, match=r"edge a -> b: has 3 entries, expected 4 \(one per source vertex\)"
+    ):
         check_p2p(np.zeros(3, dtype=int), 4, 5, "edge a -> b")
     with pytest.raises(MapError, match="out of range"):
         check_p2p(np.array([0, 1, 5]), 3, 5, "edge a -> b")
-    with pytest.raises(MapError, match="integers"):
+    with pytest.raises(MapError, match="expected integer indices"):
         check_p2p(np.array([0.0, 1.0]), 2, 5)
     with pytest.raises(MapError, match="edge a -> b"):
         check_p2p(np.array([-1, 0]), 2, 5, "edge a -> b")

@@ -19,7 +19,7 @@ def test_valid_network_and_edges():
 @pytest.mark.parametrize(
     "maps, message",
     [
-        ({(0, 1): np.zeros(3, int), (1, 2): np.zeros(5, int)}, r"s0 -> s1.*expected \(4,\)"),
+        ({(0, 1): np.zeros(3, int), (1, 2): np.zeros(5, int)}, r"s0 -> s1.*has 3 entries"),
         ({(0, 1): np.full(4, 5), (1, 2): np.zeros(5, int)}, r"s0 -> s1.*out of range"),
         ({(0, 0): np.zeros(4, int), (1, 2): np.zeros(5, int)}, "self-loop on shape s0"),
         ({(0, 7): np.zeros(4, int)}, "unknown shape"),

@@ -12,6 +12,9 @@ sizes are comparable (on area-normalised meshes the factor is 1).
 * cycle consistency (:func:`cycle_error`): the same for a cycle of any length,
   ``T_11^(k) = T_k1 o ... o T_23 o T_12``;
 * :func:`cumulative_curve`: the fraction of errors below each threshold (Figs. 5 and 10).
+
+A map or id array of the wrong length, type or range raises :class:`~czo.errors.MapError`
+naming it (:func:`czo.validation.check_indices`).
 """
 
 from __future__ import annotations
@@ -21,8 +24,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from czo.errors import MapError
 from czo.geometry.geodesic import GeodesicSolver
 from czo.geometry.mesh import Mesh
+from czo.validation import check_indices
 
 __all__ = [
     "geodesic_error",
@@ -34,27 +39,6 @@ __all__ = [
     "return_error",
     "cumulative_curve",
 ]
-
-
-def _as_index_array(a: np.ndarray, what: str) -> np.ndarray:
-    a = np.asarray(a)
-    if a.ndim != 1:
-        raise ValueError(f"{what}: expected a 1-D index array, got shape {a.shape}")
-    if a.size and not np.issubdtype(a.dtype, np.integer):
-        raise ValueError(f"{what}: expected integer indices, got dtype {a.dtype}")
-    return a.astype(np.int64, copy=False)
-
-
-def _check_indices(
-    a: np.ndarray, n: int, what: str, length: int | None = None, length_of: str = ""
-) -> np.ndarray:
-    """``a`` as int64, checked to have ``length`` entries and values in ``[0, n)``."""
-    a = _as_index_array(a, what)
-    if length is not None and a.shape[0] != length:
-        raise ValueError(f"{what}: has {a.shape[0]} entries, expected {length} ({length_of})")
-    if a.size and (a.min() < 0 or a.max() >= n):
-        raise ValueError(f"{what}: values out of range [0, {n - 1}] (min {a.min()}, max {a.max()})")
-    return a
 
 
 def _solver_for(target: Mesh, solver: GeodesicSolver | None) -> GeodesicSolver:
@@ -108,9 +92,9 @@ def geodesic_error(
         ``d_T(p2p[ids_source[t]], ids_target[t]) / sqrt(area(T))``.
     """
     tname = _name(target, "target")
-    p2p = _check_indices(p2p_source_to_target, target.n_vertices, f"map source -> {tname}")
-    ids_source = _check_indices(ids_source, p2p.shape[0], f"ground-truth ids on source of {tname}")
-    ids_target = _check_indices(
+    p2p = check_indices(p2p_source_to_target, target.n_vertices, f"map source -> {tname}")
+    ids_source = check_indices(ids_source, p2p.shape[0], f"ground-truth ids on source of {tname}")
+    ids_target = check_indices(
         ids_target,
         target.n_vertices,
         f"ground-truth ids on {tname}",
@@ -169,15 +153,15 @@ def symmetric_geodesic_error(
         ``(errors, direct, mirrored, used_mirrored)``.
     """
     tname = _name(target, "target")
-    ids_target = _as_index_array(ids_target, f"ground-truth ids on {tname}")
-    mirrored = _check_indices(
+    ids_target = check_indices(ids_target, None, f"ground-truth ids on {tname}")
+    mirrored = check_indices(
         ids_target_mirrored,
         target.n_vertices,
         f"mirrored ground-truth ids on {tname}",
         length=ids_target.shape[0],
         length_of="one per direct ground-truth id",
     )
-    ids_source = _as_index_array(ids_source, f"ground-truth ids on source of {tname}")
+    ids_source = check_indices(ids_source, None, f"ground-truth ids on source of {tname}")
     # One call, so the fields from the mapped points are shared by both ground truths.
     both = geodesic_error(
         target,
@@ -225,11 +209,11 @@ def compose_cycle(maps: Sequence[np.ndarray]) -> np.ndarray:
     """
     if len(maps) == 0:
         raise ValueError("compose_cycle: need at least one map")
-    out = _as_index_array(maps[0], "map 0 of the path")
+    out = check_indices(maps[0], None, "map 0 of the path")
     for k in range(1, len(maps)):
-        m = _as_index_array(maps[k], f"map {k} of the path")
+        m = check_indices(maps[k], None, f"map {k} of the path")
         if out.size and (out.min() < 0 or out.max() >= m.shape[0]):
-            raise ValueError(
+            raise MapError(
                 f"map {k - 1} of the path produces vertex ids up to {out.max()} (min "
                 f"{out.min()}), but map {k}, defined on the next shape, has only "
                 f"{m.shape[0]} entries"
@@ -255,14 +239,15 @@ def cycle_error(start: Mesh, maps_along_cycle: Sequence[np.ndarray]) -> np.ndarr
     sname = _name(start, "start shape")
     if len(maps_along_cycle) < 2:
         raise ValueError(f"{sname}: a cycle needs at least 2 maps, got {len(maps_along_cycle)}")
-    first = _as_index_array(maps_along_cycle[0], f"first map of the cycle from {sname}")
-    if first.shape[0] != start.n_vertices:
-        raise ValueError(
-            f"first map of the cycle from {sname}: has {first.shape[0]} entries, expected "
-            f"{start.n_vertices} (one per vertex of {sname})"
-        )
+    check_indices(
+        maps_along_cycle[0],
+        None,
+        f"first map of the cycle from {sname}",
+        length=start.n_vertices,
+        length_of=f"one per vertex of {sname}",
+    )
     loop = compose_cycle(maps_along_cycle)
-    _check_indices(loop, start.n_vertices, f"last map of the cycle back to {sname}")
+    check_indices(loop, start.n_vertices, f"last map of the cycle back to {sname}")
     return return_error(start, np.arange(start.n_vertices), loop)
 
 
@@ -281,8 +266,8 @@ def return_error(start: Mesh, vertices: np.ndarray, returned: np.ndarray) -> np.
     errors : ndarray, shape (p,), float64, ``||x_p - x_returned|| / sqrt(area(S_1))``.
     """
     sname = _name(start, "start shape")
-    vertices = _check_indices(vertices, start.n_vertices, f"vertices of {sname}")
-    returned = _check_indices(
+    vertices = check_indices(vertices, start.n_vertices, f"vertices of {sname}")
+    returned = check_indices(
         returned,
         start.n_vertices,
         f"round trip back to {sname}",

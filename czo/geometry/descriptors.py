@@ -42,6 +42,7 @@ import scipy.sparse as sp
 
 from czo.geometry.mesh import Mesh, face_areas, vertex_areas
 from czo.geometry.spectral import Basis
+from czo.validation import check_indices
 
 __all__ = [
     "wks",
@@ -175,16 +176,7 @@ def landmark_descriptors(
     ndarray, shape (n_vertices, L * m)
         Landmark-major: column ``l * m + s`` is scale ``s`` of landmark ``l``.
     """
-    landmarks = np.asarray(landmarks)
-    if landmarks.ndim != 1 or not np.issubdtype(landmarks.dtype, np.integer):
-        raise ValueError(
-            f"landmarks must be a 1-D int array, got {landmarks.dtype} {landmarks.shape}"
-        )
-    if landmarks.size and (landmarks.min() < 0 or landmarks.max() >= basis.n_vertices):
-        raise ValueError(
-            f"landmark ids out of range [0, {basis.n_vertices - 1}] "
-            f"(min {landmarks.min()}, max {landmarks.max()})"
-        )
+    landmarks = check_indices(landmarks, basis.n_vertices, "landmark ids")
     if kind == "wks":
         evals, evecs = _positive_spectrum(basis)
         g = _wks_filters(evals, n_scales, variance)

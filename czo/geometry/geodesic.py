@@ -24,6 +24,7 @@ import numpy as np
 import potpourri3d as pp3d
 
 from czo.geometry.mesh import Mesh
+from czo.validation import check_indices
 
 __all__ = ["GeodesicSolver"]
 
@@ -77,18 +78,7 @@ class GeodesicSolver:
         return a_ids, b_ids
 
     def _check_ids(self, ids: np.ndarray, what: str) -> np.ndarray:
-        ids = np.asarray(ids)
-        if ids.ndim != 1:
-            raise ValueError(f"{self.mesh.name}: {what} must be 1-D, got shape {ids.shape}")
-        if ids.size and not np.issubdtype(ids.dtype, np.integer):
-            raise ValueError(f"{self.mesh.name}: {what} must be integers, got {ids.dtype}")
-        ids = ids.astype(np.int64, copy=False)
-        if ids.size and (ids.min() < 0 or ids.max() >= self.n_vertices):
-            raise ValueError(
-                f"{self.mesh.name}: {what} out of range [0, {self.n_vertices - 1}] "
-                f"(min {ids.min()}, max {ids.max()})"
-            )
-        return ids
+        return check_indices(ids, self.n_vertices, f"{self.mesh.name}: {what}")
 
     def _field(self, v: int) -> np.ndarray:
         row = self._cache.get(v)

@@ -18,6 +18,7 @@ import numpy as np
 
 from czo.errors import MapError
 from czo.maps.knn import nearest_neighbors
+from czo.validation import check_indices
 
 __all__ = [
     "MapError",
@@ -31,18 +32,19 @@ __all__ = [
 ]
 
 
-def check_p2p(p2p_ij, n_i: int, n_j: int, where: str = "map") -> np.ndarray:
-    """Validate ``p2p_ij`` as a map from ``n_i`` to ``n_j`` vertices; return int64 ``(n_i,)``."""
-    p2p = np.asarray(p2p_ij)
-    if p2p.ndim != 1 or p2p.shape[0] != n_i:
-        raise MapError(f"{where}: map has shape {p2p.shape}, expected ({n_i},) (one per vertex)")
-    if not np.issubdtype(p2p.dtype, np.integer):
-        raise MapError(f"{where}: map entries must be integers, got {p2p.dtype}")
-    if n_i and (p2p.min() < 0 or p2p.max() >= n_j):
-        raise MapError(
-            f"{where}: indices out of range [0, {n_j - 1}] (min {p2p.min()}, max {p2p.max()})"
-        )
-    return p2p.astype(np.int64, copy=False)
+def check_p2p(p2p_ij: np.ndarray, n_i: int, n_j: int, where: str = "map") -> np.ndarray:
+    """Check ``p2p_ij : S_i -> S_j``: ``n_i`` integer entries in ``[0, n_j)``.
+
+    Returns
+    -------
+    p2p_ij : ndarray, shape (n_i,), int64
+
+    Raises
+    ------
+    MapError
+        Naming ``where`` (:func:`czo.validation.check_indices`).
+    """
+    return check_indices(p2p_ij, n_j, where, length=n_i, length_of="one per source vertex")
 
 
 def pinv_mass(evecs: np.ndarray, mass: np.ndarray) -> np.ndarray:
