@@ -19,7 +19,6 @@ The result is consistent as functional maps; the point-wise maps are only as sha
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
@@ -30,6 +29,7 @@ from czo.baselines.common import EdgeMapsResult, check_inputs, edge_maps_from_fm
 from czo.geometry.shape import Shape
 from czo.maps.network import MapNetwork
 from czo.sync.latent import latent_bases
+from czo.timing import Stopwatch
 
 __all__ = ["FunctionalMapNetwork", "FNResult", "irls_latent_bases"]
 
@@ -141,11 +141,9 @@ class FunctionalMapNetwork:
             edge weights; stages ``"encode"``, ``"synchronize"``, ``"convert"``.
         """
         check_inputs(shapes, network, self.k, "FunctionalMapNetwork")
-        secs: dict[str, float] = {}
-        t0 = time.perf_counter()
+        watch = Stopwatch()
         fmaps = encode_edges(shapes, network, self.k)
-        secs["encode"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        watch.lap("encode")
         Ys, fweights = irls_latent_bases(
             fmaps,
             network.n_shapes,
@@ -156,14 +154,13 @@ class FunctionalMapNetwork:
         )
         pinvs = [np.linalg.pinv(Y) for Y in Ys]
         synced = {(j, i): Ys[i] @ pinvs[j] for (j, i) in fmaps}
-        secs["synchronize"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        watch.lap("synchronize")
         maps = edge_maps_from_fmaps(shapes, synced, network.edges, self.executor)
-        secs["convert"] = time.perf_counter() - t0
+        watch.lap("convert")
         return FNResult(
             names=list(network.names),
             maps=maps,
-            seconds=secs,
+            seconds=watch.seconds,
             params=self.get_params(),
             n_vertices=tuple(int(n) for n in network.n_vertices),
             latent=Ys,

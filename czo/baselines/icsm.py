@@ -20,7 +20,6 @@ At a fixed ``k``:
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
@@ -33,6 +32,7 @@ from czo.baselines.common import EdgeMapsResult, check_inputs, edge_maps_from_fm
 from czo.geometry.shape import Shape
 from czo.maps.network import MapNetwork
 from czo.sync.voting import voting_weights
+from czo.timing import Stopwatch
 
 __all__ = ["ICSM", "ICSMResult", "most_consistent_paths"]
 
@@ -146,14 +146,11 @@ class ICSM:
             weights; stages ``"encode"``, ``"voting"``, ``"paths"``, ``"convert"``.
         """
         check_inputs(shapes, network, self.k, "ICSM")
-        secs: dict[str, float] = {}
-        t0 = time.perf_counter()
+        watch = Stopwatch()
         fmaps = encode_edges(shapes, network, self.k)
-        secs["encode"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        watch.lap("encode")
         omega = voting_weights(fmaps, max_cycles_per_edge=self.max_cycles_per_edge, seed=self.seed)
-        secs["voting"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        watch.lap("voting")
         # The point-wise edge (i, j) is encoded as the functional map (j, i).
         weight = {(i, j): omega[(j, i)] for (i, j) in network.edges}
         lengths = {e: float(np.sqrt(-2.0 * np.log(max(w, _OMEGA_MIN)))) for e, w in weight.items()}
@@ -167,14 +164,13 @@ class ICSM:
             for s, t in zip(nodes[1:-1], nodes[2:], strict=True):
                 C = C @ fmaps[(t, s)]
             routed[(j, i)] = C
-        secs["paths"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        watch.lap("paths")
         maps = edge_maps_from_fmaps(shapes, routed, network.edges, self.executor)
-        secs["convert"] = time.perf_counter() - t0
+        watch.lap("convert")
         return ICSMResult(
             names=list(network.names),
             maps=maps,
-            seconds=secs,
+            seconds=watch.seconds,
             params=self.get_params(),
             n_vertices=tuple(int(n) for n in network.n_vertices),
             paths=paths,

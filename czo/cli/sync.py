@@ -4,7 +4,6 @@ file and print a summary of the input and output networks."""
 from __future__ import annotations
 
 import argparse
-import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from pathlib import Path
@@ -28,6 +27,7 @@ from czo.io.results import ResultMeta, save_result
 from czo.maps.network import MapNetwork
 from czo.methods import SYNC_METHODS, refine
 from czo.sync.zoomout import dimension_schedule
+from czo.timing import Stopwatch
 
 
 def cmd_sync(args: argparse.Namespace) -> int:
@@ -56,19 +56,16 @@ def _sync(
 ) -> int:
     out = Path(args.out)
     init = "maps" if args.maps else "landmarks" if args.landmarks else "auto"
-    times: dict[str, float] = {}
-
-    t0 = time.perf_counter()
+    watch = Stopwatch()
     paths = find_meshes(args.mesh_dir)
     meshes = load_meshes(paths, progress_bar("meshes", len(paths), args.quiet))
     if len(meshes) < 2:
         raise CLIError(f"{args.mesh_dir}: a collection needs at least 2 meshes, found 1")
     names = [m.name for m in meshes]
     nv = [m.n_vertices for m in meshes]
-    times["load"] = time.perf_counter() - t0
+    watch.lap("load")
 
     # Input files and the network are checked before the bases, so bad input fails fast.
-    t0 = time.perf_counter()
     maps = read_map_folder(args.maps, names, nv, args.map_base) if init == "maps" else None
     landmarks = (
         read_landmark_folder(args.landmarks, names, nv, args.landmark_base)
@@ -77,9 +74,8 @@ def _sync(
     )
     network = MapNetwork.from_shapes(meshes, maps) if maps is not None else None
     if init != "auto":
-        times["read"] = time.perf_counter() - t0
+        watch.lap("read")
 
-    t0 = time.perf_counter()
     k_basis = schedule[1] if init == "maps" else max(schedule[1], DEFAULT_K)
     shapes = prepare_shapes(
         meshes,
@@ -90,10 +86,9 @@ def _sync(
         executor=executor,
         progress=progress_bar("bases", len(meshes), args.quiet),
     )
-    times["bases"] = time.perf_counter() - t0
+    watch.lap("bases")
 
     if network is None:
-        t0 = time.perf_counter()
         edges = parse_topology(args.topology or "complete", names, [s.basis for s in shapes])
         maps = init_network(
             meshes,
@@ -101,18 +96,16 @@ def _sync(
             edges,
             method=init,
             landmarks=landmarks,
-            n_jobs=args.jobs,
+            executor=executor,
         )
-        times["init"] = time.perf_counter() - t0
         network = MapNetwork.from_shapes(shapes, maps)
+        watch.lap("init")
 
-    t0 = time.perf_counter()
     n_dims = len(dimension_schedule(*schedule))
     bar = progress_bar(args.method, n_dims, args.quiet)
     result = refine(args.method, shapes, network, schedule, executor=executor, progress=bar)
-    times["refine"] = time.perf_counter() - t0
+    watch.lap("refine")
 
-    t0 = time.perf_counter()
     info = {
         "command": "czo " + " ".join(args.argv),
         "mesh_dir": str(Path(args.mesh_dir).resolve()),
@@ -129,12 +122,11 @@ def _sync(
     }
     meta = ResultMeta.from_meshes(meshes, paths, network.edges, method=args.method, info=info)
     save_result(result, out, meta)
-    times["write"] = time.perf_counter() - t0
+    watch.lap("write")
 
-    t0 = time.perf_counter()
     before = network_quality(meshes, network.edges, lambda i, j: network.maps[(i, j)])
     after = network_quality(meshes, network.edges, CachedMaps(result, args.jobs))
-    times["metrics"] = time.perf_counter() - t0
+    watch.lap("metrics")
 
     n_v = np.array(nv)
     shown = f"{names[0]} ... {names[-1]}" if len(names) > 2 else ", ".join(names)
@@ -158,7 +150,7 @@ def _sync(
         f"   ({before['n_cycles']} directed 3-cycles of edges)"
     )
     print("errors: Euclidean distance on unit-area shapes")
-    print("time: " + " | ".join(f"{name} {t:.1f} s" for name, t in times.items()))
+    print("time: " + " | ".join(f"{name} {t:.1f} s" for name, t in watch.seconds.items()))
     if len(result.seconds) > 1:
         print("refine: " + ", ".join(f"{s} {t:.1f} s" for s, t in result.seconds.items()))
     print(f"wrote {out} ({out.stat().st_size / 2**20:.1f} MiB)")

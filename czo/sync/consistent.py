@@ -32,7 +32,6 @@ which the map between ANY two shapes follows by Eq. (5) (:meth:`CZOResult.p2p`).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
@@ -49,6 +48,7 @@ from czo.sync.encode import sample_pinv
 from czo.sync.latent import cclb, orthonormalize_columns
 from czo.sync.voting import voting_weights
 from czo.sync.zoomout import dimension_schedule
+from czo.timing import Stopwatch
 
 
 @dataclass(frozen=True)
@@ -218,25 +218,21 @@ class ConsistentZoomOut:
         ks = self.progress(self.ks) if self.progress is not None else self.ks
         Ys: list[np.ndarray] = []
         for t, k in enumerate(ks):
-            secs: dict[str, float] = {}
-            t0 = time.perf_counter()
+            watch = Stopwatch()
             pinvs = [sample_pinv(s, k) for s in shapes]
             # C_ji from T_ij, stored under the functional direction (j, i).
             fmaps = {(j, i): pinvs[i] @ rows[:, :k] for (i, j), rows in images.items()}
-            secs["encode"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
+            watch.lap("encode")
             if self.iso:
                 fmaps = symmetrize(fmaps)
-            secs["symmetrize"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
+            watch.lap("symmetrize")
             if self.weighting == "voting":
                 weights = voting_weights(
                     fmaps, max_cycles_per_edge=self.max_cycles_per_edge, seed=self.seed
                 )
             else:
                 weights = dict.fromkeys(fmaps, 1.0)
-            secs["voting"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
+            watch.lap("voting")
             Ys = cclb(
                 fmaps,
                 weights,
@@ -247,16 +243,15 @@ class ConsistentZoomOut:
             )
             if self.orthonormalize:
                 Ys = [orthonormalize_columns(Y) for Y in Ys]
-            secs["cclb"] = time.perf_counter() - t0
+            watch.lap("cclb")
             if t + 1 < len(self.ks):
-                t0 = time.perf_counter()
                 emb = [s.basis.evecs[s.samples, :k] @ Y for s, Y in zip(shapes, Ys, strict=True)]
                 images = {
                     (i, j): shapes[j].basis.evecs[shapes[j].samples[m]]
                     for (i, j), m in _sample_maps(emb, edges, self.executor).items()
                 }
-                secs["p2p"] = time.perf_counter() - t0
-            history.append(IterationRecord(k, weights, secs))
+                watch.lap("p2p")
+            history.append(IterationRecord(k, weights, watch.seconds))
         k = self.ks[-1]
         embeddings = [s.basis.evecs[:, :k] @ Y for s, Y in zip(shapes, Ys, strict=True)]
         return CZOResult(
