@@ -1,4 +1,20 @@
-"""Per-task parallelism: any ``concurrent.futures.Executor``, one BLAS thread per task."""
+"""Parallelism: two settings, each with one meaning everywhere in czo.
+
+* ``executor`` -- where independent tasks run (one per edge, shape or pair): a
+  :class:`concurrent.futures.Executor`, default ``None`` = a thread pool over
+  :func:`n_cores` (one task runs inline).  Every API that runs such tasks takes it
+  (estimators of :mod:`czo.methods`, :func:`czo.geometry.shape.prepare_shapes`,
+  :func:`czo.initial_maps.network.init_network`), and runs them through :func:`run_tasks`,
+  which limits BLAS to one thread per task so that pools never stack.  A Dask cluster works
+  through ``dask.distributed.Client(...).get_executor()``.
+* ``n_jobs`` -- threads inside ONE nearest-neighbour search
+  (:func:`czo.maps.knn.nearest_neighbors` and the functions that end in one, e.g.
+  :func:`czo.maps.convert.p2p_from_fmap`, :func:`czo.sync.zoomout.zoomout`,
+  :meth:`czo.sync.consistent.CZOResult.p2p`), default ``None`` = all cores for a large
+  search; code that runs as a task passes 1.
+
+The command line's ``--jobs N`` sets both: a pool of ``N`` threads and ``n_jobs=N``.
+"""
 
 from __future__ import annotations
 

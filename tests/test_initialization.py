@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -210,7 +212,8 @@ def test_init_rigid_recovers_rotated_permuted_copy(coll):
 
 def test_init_network_matches_pairwise(coll, bases):
     edges = complete_graph(3)
-    maps = init_network(coll.meshes, bases, edges, n_jobs=2)
+    with ThreadPoolExecutor(2) as pool:
+        maps = init_network(coll.meshes, bases, edges, executor=pool)
     assert sorted(maps) == edges
     for i, j in [(0, 1), (2, 1)]:
         expected = init_automatic(coll.meshes[i], coll.meshes[j], bases[i], bases[j])

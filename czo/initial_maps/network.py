@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor
+from functools import partial
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from czo.geometry.mesh import Mesh
 from czo.geometry.spectral import Basis
@@ -22,6 +21,7 @@ from czo.initial_maps.features import (
     shape_features,
 )
 from czo.initial_maps.rigid import init_rigid
+from czo.parallel import run_tasks
 
 
 def init_network(
@@ -30,8 +30,8 @@ def init_network(
     edges: Sequence[tuple[int, int]],
     method: str = "auto",
     landmarks: Sequence[np.ndarray] | None = None,
-    n_jobs: int | None = None,
     *,
+    executor: Executor | None = None,
     k: int = DEFAULT_K,
     n_descriptors: int = DEFAULT_N_DESCRIPTORS,
     w_lap: float = DEFAULT_W_LAP,
@@ -41,8 +41,8 @@ def init_network(
     """Initial maps on every directed edge of a network.
 
     Per-shape features (descriptors, operators) are computed once per shape,
-    then one functional map is solved per edge.  Shapes and edges run in a thread pool with
-    BLAS limited to one thread per task (parallel over tasks, never nested pools).
+    then one functional map is solved per edge.  Shapes and edges are tasks of ``executor``
+    (:func:`czo.parallel.run_tasks`: BLAS limited to one thread per task, never nested pools).
 
     Parameters
     ----------
@@ -51,7 +51,8 @@ def init_network(
     method : ``"auto"`` (:func:`init_automatic`), ``"landmarks"``
         (:func:`init_from_landmarks`) or ``"rigid"`` (:func:`init_rigid`).
     landmarks : per shape ``(L,)`` vertex ids, consistently ordered (``"landmarks"`` only).
-    n_jobs : worker threads (default: all cores).
+    executor : a :class:`concurrent.futures.Executor` for the per-shape and per-edge tasks
+        (default: a thread pool over the cores).
     k, n_descriptors, w_lap, w_orient, w_comm : as in :func:`init_automatic`.
 
     Returns
@@ -69,25 +70,38 @@ def init_network(
         raise ValueError(f"method 'landmarks' needs one landmark array per shape ({n})")
     if method != "rigid" and len(bases) != n:
         raise ValueError(f"got {len(bases)} bases for {n} meshes")
-    n_jobs = n_jobs or os.cpu_count() or 1
-    used = sorted({s for e in edges for s in e})
-
-    with threadpool_limits(1), ThreadPoolExecutor(n_jobs) as pool:
-        if method == "rigid":
-            maps = pool.map(lambda e: init_rigid(meshes[e[0]], meshes[e[1]]), edges)
-            return dict(zip(edges, maps, strict=True))
-
-        def features(s: int) -> ShapeFeatures:
-            lms = None if landmarks is None or method != "landmarks" else landmarks[s]
-            return shape_features(
-                meshes[s], bases[s], k=k, n_descriptors=n_descriptors, landmarks=lms
-            )
-
-        feats = dict(zip(used, pool.map(features, used), strict=True))
-        maps = pool.map(
-            lambda e: _p2p_from_features(
-                feats[e[0]], feats[e[1]], 1, w_lap=w_lap, w_orient=w_orient, w_comm=w_comm
-            ),
-            edges,
-        )
+    if method == "rigid":
+        maps = run_tasks(partial(_rigid_edge, meshes), edges, executor)
         return dict(zip(edges, maps, strict=True))
+    used = sorted({s for e in edges for s in e})
+    lms = landmarks if method == "landmarks" else None
+    features = partial(_features, meshes, bases, lms, k, n_descriptors)
+    feats = dict(zip(used, run_tasks(features, used, executor), strict=True))
+    weights = {"w_lap": w_lap, "w_orient": w_orient, "w_comm": w_comm}
+    maps = run_tasks(partial(_edge_map, feats, weights), edges, executor)
+    return dict(zip(edges, maps, strict=True))
+
+
+# Module-level tasks, so that any executor (processes, Dask) can pickle them.
+
+
+def _rigid_edge(meshes: Sequence[Mesh], edge: tuple[int, int]) -> np.ndarray:
+    return init_rigid(meshes[edge[0]], meshes[edge[1]])
+
+
+def _features(
+    meshes: Sequence[Mesh],
+    bases: Sequence[Basis],
+    landmarks: Sequence[np.ndarray] | None,
+    k: int,
+    n_descriptors: int,
+    s: int,
+) -> ShapeFeatures:
+    lms = None if landmarks is None else landmarks[s]
+    return shape_features(meshes[s], bases[s], k=k, n_descriptors=n_descriptors, landmarks=lms)
+
+
+def _edge_map(
+    feats: dict[int, ShapeFeatures], weights: dict[str, float], edge: tuple[int, int]
+) -> np.ndarray:
+    return _p2p_from_features(feats[edge[0]], feats[edge[1]], 1, **weights)

@@ -68,7 +68,7 @@ def zoomout(
     seed: int = 0,
     vertices_i: np.ndarray | None = None,
     vertices_j: np.ndarray | None = None,
-    n_jobs: int | None = 1,
+    n_jobs: int | None = None,
 ) -> ZoomOutResult:
     """Refine ``T_ij : S_i -> S_j`` by ZoomOut.
 
@@ -83,7 +83,7 @@ def zoomout(
     seed : seed of the farthest point sampling.
     vertices_i, vertices_j : (n, 3) coordinates for Euclidean FPS; without them the samples
         are drawn in the spectral embedding (first 3 nontrivial eigenvectors).
-    n_jobs : threads for the nearest-neighbour searches (1 inside worker pools).
+    n_jobs : threads of each nearest-neighbour search (:mod:`czo.parallel`; 1 inside tasks).
 
     Returns
     -------
