@@ -206,7 +206,7 @@ def test_bad_input_fails_cleanly(case, coll, data, tmp_path):
     needles: tuple[str, ...] = ()
     if case == "corrupt mesh":
         (meshes / f"{names[2]}.off").write_text("OFF\n1500 2996 0\n0 0 0\n")
-        needles = (f"{names[2]}.off", "truncated")
+        needles = (f"{names[2]}.off", "cut short")
     elif case == "wrong length":
         path = maps / f"{names[1]}_{names[2]}.map"
         path.write_text("\n".join(path.read_text().splitlines()[:-1]) + "\n")

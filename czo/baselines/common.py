@@ -15,14 +15,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from czo.errors import NetworkError
 from czo.geometry.shape import Shape
 from czo.maps.convert import p2p_from_fmap
 from czo.maps.network import MapNetwork, shape_index
 from czo.parallel import run_tasks
 from czo.sync.encode import sample_pinv
 
-__all__ = ["EdgeMapsResult", "check_inputs", "encode_edges", "edge_maps_from_fmaps"]
+__all__ = ["EdgeMapsResult", "encode_edges", "edge_maps_from_fmaps"]
 
 
 @dataclass(eq=False)
@@ -99,20 +98,6 @@ class EdgeMapsResult:
         for s, t in zip(nodes[1:-1], nodes[2:], strict=True):
             p2p = self.maps[(s, t)][p2p]
         return p2p
-
-
-def check_inputs(shapes: Sequence[Shape], network: MapNetwork, k: int, who: str) -> None:
-    """Raise if ``network`` does not match ``shapes`` or a basis has fewer than ``k`` pairs."""
-    if network.n_shapes != len(shapes):
-        raise NetworkError(f"{who}: network has {network.n_shapes} shapes, {len(shapes)} given")
-    for t, s in enumerate(shapes):
-        if s.n_vertices != network.n_vertices[t]:
-            raise NetworkError(
-                f"{who}: shape {s.name} has {s.n_vertices} vertices, network expects "
-                f"{network.n_vertices[t]}"
-            )
-        if s.basis.k < k:
-            raise ValueError(f"{who}: shape {s.name}: basis has {s.basis.k} < {k} eigenpairs")
 
 
 def encode_edges(

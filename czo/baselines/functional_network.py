@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from czo.baselines.common import EdgeMapsResult, check_inputs, edge_maps_from_fmaps, encode_edges
+from czo.baselines.common import EdgeMapsResult, edge_maps_from_fmaps, encode_edges
 from czo.geometry.shape import Shape
-from czo.maps.network import MapNetwork
+from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.sync.latent import latent_bases
 from czo.timing import Stopwatch
 
@@ -140,7 +140,7 @@ class FunctionalMapNetwork:
             ``p2p_ij`` from ``C_ji = Y_i Y_j^+`` on every edge, the latent bases and the
             edge weights; stages ``"encode"``, ``"synchronize"``, ``"convert"``.
         """
-        check_inputs(shapes, network, self.k, "FunctionalMapNetwork")
+        check_fit_inputs(shapes, network, self.k, "FunctionalMapNetwork", "k")
         watch = Stopwatch()
         fmaps = encode_edges(shapes, network, self.k)
         watch.lap("encode")

@@ -21,10 +21,10 @@ from concurrent.futures import Executor
 
 import numpy as np
 
-from czo.baselines.common import EdgeMapsResult, check_inputs
+from czo.baselines.common import EdgeMapsResult
 from czo.geometry.shape import Shape
 from czo.maps.knn import nearest_neighbors
-from czo.maps.network import MapNetwork
+from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.parallel import run_tasks
 
 __all__ = ["SpectralICP", "orthogonal_procrustes"]
@@ -105,7 +105,7 @@ class SpectralICP:
         EdgeMapsResult
             Dense refined ``p2p_ij`` on the same edges; ``seconds = {"icp": ...}``.
         """
-        check_inputs(shapes, network, self.k, "SpectralICP")
+        check_fit_inputs(shapes, network, self.k, "SpectralICP", "k")
         t0 = time.perf_counter()
         edges = network.edges
         task = _EdgeICP(shapes, network.maps, self.k, self.n_iter)

@@ -28,9 +28,9 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from czo.baselines.common import EdgeMapsResult, check_inputs, edge_maps_from_fmaps, encode_edges
+from czo.baselines.common import EdgeMapsResult, edge_maps_from_fmaps, encode_edges
 from czo.geometry.shape import Shape
-from czo.maps.network import MapNetwork
+from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.sync.voting import voting_weights
 from czo.timing import Stopwatch
 
@@ -145,7 +145,7 @@ class ICSM:
             Dense ``p2p_ij`` on every edge, the path each was read from and the voting
             weights; stages ``"encode"``, ``"voting"``, ``"paths"``, ``"convert"``.
         """
-        check_inputs(shapes, network, self.k, "ICSM")
+        check_fit_inputs(shapes, network, self.k, "ICSM", "k")
         watch = Stopwatch()
         fmaps = encode_edges(shapes, network, self.k)
         watch.lap("encode")

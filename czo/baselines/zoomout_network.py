@@ -8,9 +8,9 @@ from concurrent.futures import Executor
 
 import numpy as np
 
-from czo.baselines.common import EdgeMapsResult, check_inputs
+from czo.baselines.common import EdgeMapsResult
 from czo.geometry.shape import Shape
-from czo.maps.network import MapNetwork
+from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.parallel import run_tasks
 from czo.sync.zoomout import dimension_schedule, zoomout
 
@@ -84,7 +84,7 @@ class ZoomOutNetwork:
         EdgeMapsResult
             Dense refined ``p2p_ij`` on the same edges; ``seconds = {"zoomout": ...}``.
         """
-        check_inputs(shapes, network, self.k_final, "ZoomOutNetwork")
+        check_fit_inputs(shapes, network, self.k_final, "ZoomOutNetwork")
         t0 = time.perf_counter()
         edges = network.edges
         task = _EdgeZoomOut(shapes, network.maps, self.k_init, self.k_final, self.step)

@@ -12,7 +12,9 @@ Cleaning policy (applied by :func:`czo.io.meshes.load_mesh` and :func:`clean_mes
 * unreferenced vertices are **reported** as an error by default, because removing them
   would renumber the vertices and silently break any map file that indexes the original
   mesh.  Pass ``drop_unreferenced=True`` to remove them; the kept original indices are then
-  stored in :attr:`Mesh.original_index`.
+  stored in :attr:`Mesh.original_index`;
+* several connected components are kept (:func:`vertex_components`); the eigenbasis is
+  computed on the largest one (:func:`czo.geometry.spectral.compute_basis`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from czo.errors import MeshError
 
@@ -100,7 +104,10 @@ def validate_arrays(vertices, faces, where: str = "mesh") -> tuple[np.ndarray, n
     if vertices.shape[0] == 0:
         raise MeshError(f"{where}: mesh has no vertices")
     if faces.size == 0:
-        raise MeshError(f"{where}: mesh has no faces")
+        raise MeshError(
+            f"{where}: {vertices.shape[0]} vertices and no faces: a point cloud, not a "
+            "triangle mesh"
+        )
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise MeshError(f"{where}: faces must be triangles with shape (m, 3), got {faces.shape}")
     vertices = vertices.astype(np.float64, copy=False)
@@ -160,8 +167,64 @@ def clean_mesh(mesh: Mesh, drop_unreferenced: bool = False, where: str | None = 
 
 def normalize_area(mesh: Mesh, target_area: float = 1.0) -> Mesh:
     """Scale the mesh so that its total area is ``target_area``; the factor goes to ``scale``."""
-    area = mesh.area
+    with np.errstate(over="ignore", invalid="ignore"):
+        area = mesh.area
+    if not np.isfinite(area):
+        raise MeshError(
+            f"{mesh.name or 'mesh'}: total area overflows (coordinates up to "
+            f"{np.abs(mesh.vertices).max():.3g})"
+        )
     if not area > 0:
         raise MeshError(f"{mesh.name or 'mesh'}: total area is zero")
     s = float(np.sqrt(target_area / area))
     return replace(mesh, vertices=mesh.vertices * s, scale=mesh.scale * s)
+
+
+def vertex_components(mesh: Mesh) -> np.ndarray:
+    """Connected component of each vertex through the faces, int64 ``(n_vertices,)``.
+
+    Components are numbered from 0 in order of their smallest vertex; a vertex used by no
+    face is a component of its own.
+    """
+    n = mesh.n_vertices
+    f = mesh.faces
+    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    graph = coo_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n, n))
+    return connected_components(graph, directed=False)[1].astype(np.int64)
+
+
+AREA_TOLERANCE = 1e-9
+"""Relative deviation from unit area below which a mesh counts as area-normalised."""
+
+
+def unit_area(mesh: Mesh) -> Mesh:
+    """``mesh`` itself when its area is 1 (within :data:`AREA_TOLERANCE`), else
+    :func:`normalize_area` of it (the factor goes to ``scale``)."""
+    return mesh if abs(mesh.area - 1.0) <= AREA_TOLERANCE else normalize_area(mesh)
+
+
+def as_mesh(obj, where: str) -> Mesh:
+    """A :class:`Mesh` from a ``Mesh``, an object with ``vertices`` and ``faces`` arrays
+    (e.g. ``trimesh.Trimesh``) or a ``(vertices, faces)`` pair, validated and cleaned.
+
+    Raises
+    ------
+    TypeError
+        For anything else, saying what to pass; ``where`` names the item.
+    """
+    if isinstance(obj, Mesh):
+        return obj
+    if hasattr(obj, "vertices") and hasattr(obj, "faces"):
+        meta = getattr(obj, "metadata", None)
+        name = str(meta.get("file_name", "")) if isinstance(meta, dict) else ""
+        v, f, name = obj.vertices, obj.faces, name.rsplit(".", 1)[0]
+    elif isinstance(obj, (tuple, list)) and len(obj) == 2:
+        (v, f), name = obj, ""
+    else:
+        raise TypeError(
+            f"{where} is a {type(obj).__name__}: pass a czo.Mesh (czo.load_mesh(path)), a "
+            "trimesh.Trimesh or a (vertices, faces) pair"
+        )
+    v, f = validate_arrays(v, f, where=where)
+    return clean_mesh(Mesh(v, f, name=name), where=where)

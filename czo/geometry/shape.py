@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from czo.geometry.mesh import Mesh
+from czo.geometry.mesh import Mesh, as_mesh, unit_area
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis, compute_basis
+from czo.io.meshes import load_mesh
 from czo.parallel import iter_tasks
 
 
@@ -21,13 +23,41 @@ class Shape:
     Attributes
     ----------
     mesh : Mesh (area-normalised)
-    basis : Basis with at least ``k_final`` eigenpairs
-    samples : (n_samples,) int64 farthest-point sample indices
+    basis : Basis with at least ``k_final`` eigenpairs, one row per vertex of ``mesh``
+    samples : (n_samples,) int64 farthest-point sample indices, distinct
+
+    Raises
+    ------
+    TypeError, ValueError
+        On construction, for a basis or samples that do not fit the mesh.
     """
 
     mesh: Mesh
     basis: Basis
     samples: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.mesh, Mesh) or not isinstance(self.basis, Basis):
+            raise TypeError(
+                f"Shape(mesh, basis, samples) takes a czo.Mesh and a czo.Basis, got "
+                f"{type(self.mesh).__name__} and {type(self.basis).__name__}"
+            )
+        n = self.mesh.n_vertices
+        if self.basis.n_vertices != n:
+            raise ValueError(
+                f"shape {self.name!r}: basis has {self.basis.n_vertices} rows for {n} vertices"
+            )
+        s = np.asarray(self.samples)
+        if s.ndim != 1 or s.size == 0 or not np.issubdtype(s.dtype, np.integer):
+            raise ValueError(
+                f"shape {self.name!r}: samples must be a non-empty 1-D integer array, got "
+                f"shape {s.shape} dtype {s.dtype}"
+            )
+        if s.min() < 0 or s.max() >= n or np.unique(s).size != s.size:
+            raise ValueError(
+                f"shape {self.name!r}: samples must be distinct vertex indices in [0, {n - 1}]"
+            )
+        object.__setattr__(self, "samples", s.astype(np.int64, copy=False))
 
     @property
     def name(self) -> str:
@@ -38,22 +68,54 @@ class Shape:
         return self.mesh.n_vertices
 
 
+def _as_unit_mesh(item, t: int) -> Mesh:
+    """Item ``t`` of ``prepare_shapes``' input as an area-normalised, named :class:`Mesh`."""
+    if isinstance(item, (str, os.PathLike)):
+        mesh = load_mesh(item)
+    else:
+        mesh = as_mesh(item, f"meshes[{t}]")
+    if not mesh.name:
+        mesh = replace(mesh, name=f"shape_{t}")
+    return unit_area(mesh)
+
+
 def prepare_shapes(
-    meshes: Sequence[Mesh],
+    meshes: Sequence,
     k: int,
     *,
     n_samples: int | None = 1000,
     seed: int = 0,
     laplacian: str = "cotan",
-    cache: bool | str = True,
+    cache: bool | str | os.PathLike = True,
     executor: Executor | None = None,
     progress: Callable[[Iterable], Iterable] | None = None,
 ) -> list[Shape]:
     """Eigenbases (cached) and farthest-point samples for every mesh, one task per shape.
 
-    Meshes are used as given: normalise them to unit area first
-    (:func:`czo.geometry.mesh.normalize_area`) so eigenvalues are comparable across shapes.
+    Parameters
+    ----------
+    meshes : :class:`Mesh` objects, or anything :func:`czo.geometry.mesh.as_mesh` takes
+        (``trimesh.Trimesh``, ``(vertices, faces)``), or mesh file paths.  Each is scaled to
+        unit total area if it is not (the factor is kept in ``Shape.mesh.scale``), so that
+        eigenvalues and functional maps are comparable across shapes; an unnamed mesh is
+        called ``shape_{t}`` after its position.
+    k : number of eigenpairs (at least the ``k_final`` of the refinement).
+    n_samples : farthest-point samples per shape (all vertices when ``None`` or larger
+        than the mesh); a refinement to ``k_final`` needs at least ``k_final``.
+    seed : seed of the first sample.
+    laplacian, cache : see :func:`czo.geometry.spectral.compute_basis`.
+    executor, progress : see :func:`czo.parallel.iter_tasks`; ``progress`` wraps the results.
+
+    Raises
+    ------
+    TypeError
+        An item that is no mesh (the message says what to pass).
     """
+    if isinstance(meshes, (Mesh, str, os.PathLike)) or not isinstance(meshes, Sequence):
+        raise TypeError(f"prepare_shapes takes a list of meshes, got a {type(meshes).__name__}")
+    if n_samples is not None and (isinstance(n_samples, bool) or int(n_samples) < 1):
+        raise ValueError(f"n_samples must be >= 1 or None, got {n_samples!r}")
+    unit = [_as_unit_mesh(m, t) for t, m in enumerate(meshes)]
 
     def one(mesh: Mesh) -> Shape:
         basis = compute_basis(mesh, k, laplacian=laplacian, cache=cache)
@@ -63,5 +125,5 @@ def prepare_shapes(
             samples = farthest_point_sampling(mesh.vertices, n_samples, seed=seed)
         return Shape(mesh, basis, samples)
 
-    results = iter_tasks(one, meshes, executor)
+    results = iter_tasks(one, unit, executor)
     return list(progress(results) if progress is not None else results)

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write", "atomic_write_text", "current_umask"]
+__all__ = ["atomic_write", "atomic_write_text", "current_umask", "unwritable_reason"]
 
 
 def current_umask() -> int:
@@ -33,6 +33,23 @@ def current_umask() -> int:
     return mask
 
 
+def unwritable_reason(folder: str | os.PathLike) -> str | None:
+    """Why no file can be created in ``folder``, or ``None`` when one can.
+
+    A folder without any write permission bit counts as read-only even for root, who could
+    write there anyway: a folder marked read-only is not written to.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return "is not a folder" if folder.exists() else "does not exist"
+    mode = folder.stat().st_mode
+    if not mode & 0o222:
+        return f"is read-only (mode {mode & 0o777:04o})"
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return "is not writable"
+    return None
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> Path:
     """Create or replace ``path`` with what ``write(fh)`` writes to a binary file object.
 
@@ -46,7 +63,10 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> 
     The path written.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise OSError(exc.errno, f"cannot write {path}: {exc.strerror}") from None
     try:
         with os.fdopen(fd, "wb") as fh:
             write(fh)
@@ -54,8 +74,10 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> 
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.errno is not None:
+            raise OSError(exc.errno, f"cannot write {path}: {exc.strerror}") from None
         raise
     return path
 

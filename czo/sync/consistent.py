@@ -39,10 +39,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from czo.errors import NetworkError
 from czo.geometry.shape import Shape
 from czo.maps.knn import mutual_nearest_neighbors, nearest_neighbors
-from czo.maps.network import MapNetwork, shape_index
+from czo.maps.network import MapNetwork, check_fit_inputs, shape_index
 from czo.parallel import run_tasks
 from czo.sync.encode import sample_pinv
 from czo.sync.latent import cclb, orthonormalize_columns
@@ -195,17 +194,7 @@ class ConsistentZoomOut:
             return self._fit(shapes, network)
 
     def _fit(self, shapes: Sequence[Shape], network: MapNetwork) -> CZOResult:
-        n = len(shapes)
-        if network.n_shapes != n:
-            raise NetworkError(f"network has {network.n_shapes} shapes, {n} were given")
-        for t, s in enumerate(shapes):
-            if s.n_vertices != network.n_vertices[t]:
-                raise NetworkError(
-                    f"shape {s.name}: {s.n_vertices} vertices, network expects "
-                    f"{network.n_vertices[t]}"
-                )
-            if s.basis.k < self.k_final:
-                raise ValueError(f"shape {s.name}: basis has {s.basis.k} < k_final eigenpairs")
+        check_fit_inputs(shapes, network, self.k_final, type(self).__name__)
         edges = network.edges
         if self.iso:
             edges = sorted(set(edges) | {(j, i) for i, j in edges})

@@ -36,7 +36,7 @@ import numpy as np
 
 from czo.errors import NetworkError
 from czo.geometry.shape import Shape
-from czo.maps.convert import check_p2p
+from czo.maps.convert import check_gram, check_p2p
 from czo.maps.knn import nearest_neighbors
 from czo.sync.consistent import CZOResult, IterationRecord
 from czo.sync.latent import orthonormalize_columns
@@ -45,9 +45,14 @@ from czo.sync.zoomout import dimension_schedule
 __all__ = ["extend_result"]
 
 
-def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Least squares ``a Y ~ b`` for ``a (N, k)``, ``b (N, m)`` by the normal equations."""
+def _solve(a: np.ndarray, b: np.ndarray, name: str) -> np.ndarray:
+    """Least squares ``a Y ~ b`` for ``a (N, k)``, ``b (N, m)`` by the normal equations.
+
+    Raises :class:`~czo.errors.MeshError` naming shape ``name`` when the rows of ``a`` (the
+    vertices of the new shape that the correspondences reach) do not determine ``Y``.
+    """
     gram = a.T @ a
+    check_gram(gram, np.unique(a, axis=0).shape[0], f"shape {name!r} (the vertices its maps reach)")
     gram[np.diag_indices_from(gram)] += 1e-10 * np.trace(gram) / gram.shape[0]
     return np.linalg.solve(gram, a.T @ b)
 
@@ -129,7 +134,7 @@ def extend_result(
         mk = m if k == big_k else min(m, max(1, int(np.floor(latent_fraction * k))))
         rows_new = np.concatenate([a for js in pairs.values() for a, _ in js])
         targets = np.vstack([psi[j][b, :mk] for j, js in pairs.items() for _, b in js])
-        y = _solve(phi_new[rows_new, :k], targets)
+        y = _solve(phi_new[rows_new, :k], targets, new.name)
         if t + 1 < len(ks):
             emb = phi_new[s_new, :k] @ y
             pairs = {}

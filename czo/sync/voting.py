@@ -28,6 +28,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
+from czo.errors import NetworkError
+
 __all__ = ["three_cycles", "cycle_costs", "voting_weights"]
 
 
@@ -104,6 +106,16 @@ def voting_weights(
     if len(cycles) == 0:
         return dict.fromkeys(edges, 1.0)
     costs = cycle_costs(fmaps, cycles)
+    if not np.isfinite(costs).all():
+        a, b, c = cycles[np.flatnonzero(~np.isfinite(costs))[0]]
+        raise NetworkError(
+            f"consistency voting: the cycle of shapes {a} -> {b} -> {c} has a non-finite "
+            "cost (functional maps with non-finite entries)"
+        )
+    if costs.max() > 0:
+        # The LP is homogeneous (x scales with the costs, d = x / scale does not): scale
+        # the costs by a power of two (exact) so the LP's coefficients stay near 1.
+        costs = np.ldexp(costs, -int(np.round(np.log2(costs.max()))))
     col = {e: t for t, e in enumerate(edges)}
     rows = np.repeat(np.arange(len(cycles)), 3)
     cols = np.array(

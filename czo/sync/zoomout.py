@@ -107,7 +107,7 @@ def zoomout(
     # Small products: one BLAS thread is faster than two fighting over them.
     with threadpool_limits(1):
         for t, k in enumerate(ks):
-            fmap_ji = pinv_lstsq(phi_i[:, :k]) @ target_rows[:, :k]
+            fmap_ji = pinv_lstsq(phi_i[:, :k], "zoomout source shape") @ target_rows[:, :k]
             if t + 1 < len(ks):
                 sub = nearest_neighbors(
                     phi_i[:, :k], phi_j_samples[:, :k] @ fmap_ji.T, n_jobs=n_jobs
