@@ -113,9 +113,7 @@ def run_demo(
     paths = find_meshes(data / "meshes")
     meshes = load_meshes(paths)
     names = [m.name for m in meshes]
-    network = MapNetwork.from_shapes(
-        meshes, read_map_folder(data / "init_maps", names, [m.n_vertices for m in meshes], 0)
-    )
+    network = MapNetwork.from_shapes(meshes, read_map_folder(data / "init_maps", meshes, 0))
     shapes = prepare_shapes(
         meshes, SCHEDULE[1], n_samples=N_SAMPLES, progress=progress_bar("bases", n_shapes, quiet)
     )

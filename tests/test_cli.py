@@ -279,10 +279,11 @@ def test_add_is_close_to_a_full_rerun(coll, data, synced, tmp_path):
     )
     assert err_add < init
     assert err_add <= 1.25 * err_full + 0.005
-    assert_clean_error(
-        run("add", added, root / "meshes" / f"{coll.names[new]}.off", "--maps", root / "maps_new"),
-        "already",
-    )
+    proc = run(
+        "add", added, root / "meshes" / f"{coll.names[new]}.off", "--maps", root / "maps_new",
+        "--map-base", 1,
+    )  # fmt: skip
+    assert_clean_error(proc, "already")
 
 
 def test_version_and_help(capsys):
@@ -332,7 +333,8 @@ def test_zoomout_result(coll, data, tmp_path):
     assert run("export", out, coll.names[1], coll.names[2], "--out", target).returncode == 0
     np.testing.assert_array_equal(read_p2p(target, base=0), result.maps[(1, 2)])
     new_mesh = root / "meshes" / f"{coll.names[N_OLD]}.off"
-    assert_clean_error(run("add", out, new_mesh, "--maps", root / "maps_new"), "zoomout")
+    proc = run("add", out, new_mesh, "--maps", root / "maps_new", "--map-base", 1)
+    assert_clean_error(proc, "zoomout")
 
 
 def test_real_camel_collection(data_dir, tmp_path):

@@ -22,9 +22,12 @@ the command with exit status 1 and one line ``czo: error: ...`` on stderr (libra
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 from tqdm import tqdm
 
@@ -77,10 +80,46 @@ def _warn_line(message, category, filename, lineno, file=None, line=None) -> Non
     print(f"czo: warning: {message}", file=sys.stderr)
 
 
+class Terminated(BaseException):
+    """Raised in the main thread by SIGTERM or SIGHUP, so that cleanups run (``finally``
+    blocks, :func:`czo.io.atomic.atomic_write` removing its temporary file) as for Ctrl-C."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _terminate(signum: int, frame) -> None:
+    # Once is enough: a second signal must not interrupt the cleanup the first one started.
+    signal.signal(signum, signal.SIG_IGN)
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
+    raise Terminated(signum)
+
+
+@contextmanager
+def _termination_raises() -> Iterator[None]:
+    """While the block runs (main thread only), the first SIGINT raises KeyboardInterrupt and
+    the first SIGTERM or SIGHUP :class:`Terminated`; repeats are ignored until it ends."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    signals = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    previous = {sig: signal.signal(sig, _terminate) for sig in signals}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``czo`` with ``argv`` (default ``sys.argv[1:]``); return the exit status.
 
-    0 on success, 1 on bad input (one line ``czo: error: ...`` on stderr), 2 on wrong usage.
+    0 on success, 1 on bad input (one line ``czo: error: ...`` on stderr), 2 on wrong usage,
+    130 after Ctrl-C (SIGINT) and 128 + N after signal N (SIGTERM: 143, SIGHUP: 129): an
+    interrupted command leaves every file it was writing as it was before (atomic writes)
+    and no temporary file behind.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -89,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help, --version and usage errors
         return int(exc.code or 0)
     args.argv = argv
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _termination_raises():
         warnings.showwarning = _warn_line
         try:
             return args.func(args)
@@ -100,5 +139,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
         except KeyboardInterrupt:
             _close_bars()
-            print("czo: interrupted", file=sys.stderr)
+            print("czo: interrupted: no file was left half-written", file=sys.stderr)
             return 130
+        except Terminated as exc:
+            _close_bars()
+            name = signal.Signals(exc.signum).name
+            print(f"czo: terminated by {name}: no file was left half-written", file=sys.stderr)
+            return 128 + exc.signum

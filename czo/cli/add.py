@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import time
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from czo.cli.common import CLIError, check_out, format_error, parse_schedule
+from czo.cli.common import CLIError, check_out, format_error, load_result_mesh, parse_schedule
+from czo.errors import CZOError
 from czo.evaluation.metrics import bijectivity_error
 from czo.evaluation.summary import CachedMaps
 from czo.geometry.mesh import Mesh
@@ -17,15 +17,20 @@ from czo.geometry.shape import prepare_shapes
 from czo.io.folders import map_file_readings, map_files
 from czo.io.mapfiles import read_p2p
 from czo.io.meshes import load_mesh
-from czo.io.results import read_result, save_result
+from czo.io.results import ResultMeta, read_result, save_result
 from czo.sync.consistent import CZOResult
 from czo.sync.extend import extend_result
 
 
 def _add_maps(
-    spec: Path, names: Sequence[str], new: Mesh, n_vertices: Sequence[int], base: int
+    spec: Path, meta: ResultMeta, new: Mesh, base: int
 ) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
-    """Maps ``new -> j`` and ``j -> new`` from a file or a folder of ``{source}_{target}`` files."""
+    """Maps ``new -> j`` and ``j -> new`` from a file or a folder of ``{source}_{target}`` files.
+
+    The base is checked against the other reading (:func:`czo.io.mapfiles.read_p2p`) when the
+    linked shape's mesh file is still where the result says and unchanged.
+    """
+    names = meta.names
     known = [*names, new.name]
     if spec.is_dir():
         files = map_files(spec, known)
@@ -39,14 +44,25 @@ def _add_maps(
         files = {readings[0]: spec}
     else:
         raise CLIError(f"--maps: no such file or folder: {spec}")
-    nv = [*n_vertices, new.n_vertices]
+    nv = [*meta.n_vertices, new.n_vertices]
     index = {n: t for t, n in enumerate(known)}
     out_maps, in_maps = {}, {}
     for (s, t), path in files.items():
         if new.name not in (s, t):
             continue
         i, j = index[s], index[t]
-        p2p = read_p2p(path, base=base, n_source=nv[i], n_target=nv[j])
+        linked = _linked_mesh(meta, j if s == new.name else i)
+        meshes = {index[new.name]: new}
+        if linked is not None:
+            meshes[index[linked.name]] = linked
+        p2p = read_p2p(
+            path,
+            base=base,
+            n_source=nv[i],
+            n_target=nv[j],
+            source=meshes.get(i),
+            target=meshes.get(j),
+        )
         if s == new.name:
             out_maps[j] = p2p
         else:
@@ -56,21 +72,31 @@ def _add_maps(
     return out_maps, in_maps
 
 
+def _linked_mesh(meta: ResultMeta, j: int) -> Mesh | None:
+    """Shape ``j`` of the result reloaded from its file, or ``None`` if it moved or changed."""
+    try:
+        return load_result_mesh(meta, j)
+    except (CZOError, OSError):
+        return None
+
+
 def cmd_add(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
+    if args.map_base is None:
+        raise CLIError("--maps needs --map-base 0 or 1 (the index base of the map files)")
+    out = Path(args.out or args.result)
+    check_out(out)
     result, meta = read_result(args.result)
     if not isinstance(result, CZOResult):
         raise CLIError(
             f"{args.result}: add needs a czo or czo-iso result (embeddings); this one holds "
             f"per-edge maps ({meta.method})"
         )
-    out = Path(args.out or args.result)
-    check_out(out)
     new_path = Path(args.mesh)
     new = load_mesh(new_path, normalize=True)
     if new.name in meta.names:
         raise CLIError(f"shape {new.name!r} is already in {args.result}")
-    out_maps, in_maps = _add_maps(Path(args.maps), meta.names, new, meta.n_vertices, args.map_base)
+    out_maps, in_maps = _add_maps(Path(args.maps), meta, new, args.map_base)
     info = meta.info
     k_final = result.cclb[0].shape[0]
     k_init, k_last, step = (
@@ -141,7 +167,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="FILE_OR_DIR",
         help="{new}_{j}.map and/or {j}_{new}.map files (a folder, or one file)",
     )
-    p.add_argument("--map-base", type=int, choices=(0, 1), default=0, help="map index base (0)")
+    p.add_argument(
+        "--map-base", type=int, choices=(0, 1), help="index base of the map files (required)"
+    )
     p.add_argument("--out", "-o", metavar="RESULT2", help="output result (default: RESULT)")
     p.add_argument(
         "--k", metavar="K0:K:STEP", help="schedule ending at the result's K (default: its own)"

@@ -3,6 +3,7 @@ looking up shapes and maps of a result, and reloading a result's meshes."""
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -13,9 +14,10 @@ from tqdm import tqdm
 from czo.baselines import EdgeMapsResult
 from czo.errors import CZOError, NetworkError
 from czo.geometry.mesh import Mesh, mesh_hash
+from czo.io.atomic import unwritable_reason
 from czo.io.folders import find_meshes, unique_stems
-from czo.io.meshes import load_mesh
-from czo.io.results import ResultMeta, file_sha256
+from czo.io.meshes import MESH_SUFFIXES, load_mesh
+from czo.io.results import FORMAT_NAME, ResultMeta, file_sha256
 from czo.maps.topology import complete_graph, edges_from_list, knn_graph
 from czo.sync.consistent import CZOResult
 
@@ -84,11 +86,60 @@ def format_error(x: float) -> str:
     return "n/a" if not np.isfinite(x) else f"{x:.4f}"
 
 
-def check_out(path: Path) -> None:
-    if not path.parent.is_dir():
-        raise CLIError(f"output folder does not exist: {path.parent}")
+def is_result_file(path: Path) -> bool:
+    """Whether ``path`` is a readable ``.npz`` archive carrying the czo result marker."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return "format" in z.files and str(z["format"][()]) == FORMAT_NAME
+    except Exception:  # any unreadable file is "not a czo result"
+        return False
+
+
+def check_out(path: Path, kind: str = "result") -> None:
+    """Refuse, before any work, an output file that cannot or must not be written.
+
+    Parameters
+    ----------
+    path : the output file (``--out``).
+    kind : ``"result"``: an existing file is replaced only if it is a czo result (so no
+        input mesh, map or other file is ever overwritten); ``"map"``: an existing czo
+        result or mesh file is never replaced.
+
+    Raises
+    ------
+    CLIError
+        A folder, a missing or read-only output folder, a read-only file, or a file that
+        must not be replaced; the message names the path.
+    """
     if path.is_dir():
         raise CLIError(f"--out {path} is a folder; give a file name such as result.npz")
+    reason = unwritable_reason(path.parent)
+    if reason is not None:
+        raise CLIError(f"--out {path}: the output folder {path.parent} {reason}")
+    if not (path.exists() or path.is_symlink()):
+        return
+    if kind == "result" and not is_result_file(path):
+        raise CLIError(
+            f"--out {path} exists and is not a czo result: refusing to replace it "
+            "(an input file?); choose another name"
+        )
+    if kind == "map" and (is_result_file(path) or path.suffix.lower() in MESH_SUFFIXES):
+        what = "a mesh file" if path.suffix.lower() in MESH_SUFFIXES else "a czo result"
+        raise CLIError(f"--out {path} is {what}: refusing to write a map over it")
+    if path.exists() and (not path.stat().st_mode & 0o222 or not os.access(path, os.W_OK)):
+        raise CLIError(f"--out {path} is read-only: refusing to replace it")
+
+
+def check_out_folder(folder: Path) -> None:
+    """Refuse, before any work, an output folder (created if missing) that cannot be written."""
+    if folder.exists() and not folder.is_dir():
+        raise CLIError(f"--out {folder} is a file, not a folder")
+    existing = folder
+    while not existing.exists():
+        existing = existing.parent
+    reason = unwritable_reason(existing)
+    if reason is not None:
+        raise CLIError(f"--out {folder}: the folder {existing} {reason}")
 
 
 def shape_position(names: Sequence[str], name: str) -> int:

@@ -6,18 +6,29 @@ import argparse
 import sys
 from pathlib import Path
 
-from czo.cli.common import CLIError, check_out, map_of, progress_bar, shape_position
+from czo.cli.common import (
+    CLIError,
+    check_out,
+    check_out_folder,
+    map_of,
+    progress_bar,
+    shape_position,
+)
 from czo.io.mapfiles import write_p2p
 from czo.io.results import read_result
 
 
 def cmd_export(args: argparse.Namespace) -> int:
+    if args.all and args.out:
+        folder = Path(args.out)
+        check_out_folder(folder)
+    elif args.out:
+        check_out(Path(args.out), kind="map")
     result, meta = read_result(args.result)
     if args.all:
         if args.a is not None or not args.out:
             raise CLIError("export --all takes no shape names and needs --out DIR")
         fmt = args.format or "txt"
-        folder = Path(args.out)
         folder.mkdir(parents=True, exist_ok=True)
         n = len(meta.names)
         pairs = [(i, j) for i in range(n) for j in range(n) if i != j]
@@ -31,18 +42,18 @@ def cmd_export(args: argparse.Namespace) -> int:
         raise CLIError("export needs two shape names A B (or --all --out DIR)")
     i, j = shape_position(meta.names, args.a), shape_position(meta.names, args.b)
     fmt = args.format or ("npy" if args.out and args.out.endswith(".npy") else "txt")
-    p2p = map_of(result, i, j)
     if args.out is None:
         if fmt == "npy":
             raise CLIError("--format npy needs --out FILE")
+        p2p = map_of(result, i, j)
         sys.stdout.write("".join(f"{v}\n" for v in (p2p + args.base).tolist()))
         return 0
     out = Path(args.out)
-    check_out(out)
     if fmt == "npy" and out.suffix != ".npy":
         raise CLIError(f"--format npy needs a .npy file name, got {out}")
     if fmt == "txt" and out.suffix == ".npy":
         raise CLIError(f"--format txt would write text to {out}; use another suffix")
+    p2p = map_of(result, i, j)
     write_p2p(out, p2p, base=args.base)
     print(f"wrote {args.a} -> {args.b} ({len(p2p)} lines, {args.base}-based) to {out}")
     return 0

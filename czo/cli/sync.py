@@ -41,8 +41,15 @@ def cmd_sync(args: argparse.Namespace) -> int:
         raise CLIError(
             "--topology applies to --landmarks and --auto; with --maps the edges are the map files"
         )
-    if args.samples < 1:
-        raise CLIError(f"--samples must be >= 1, got {args.samples}")
+    if args.samples < schedule[1]:
+        raise CLIError(
+            f"--samples {args.samples} is fewer than the final dimension {schedule[1]} of --k: "
+            f"each shape needs at least {schedule[1]} samples to determine its "
+            f"{schedule[1]} eigenfunctions (default 1000)"
+        )
+    for option, folder in (("--maps", args.maps), ("--landmarks", args.landmarks)):
+        if folder is not None and not Path(folder).is_dir():
+            raise CLIError(f"{option}: folder not found: {folder}")
     if args.jobs is not None and args.jobs < 1:
         raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
     with ThreadPoolExecutor(args.jobs) if args.jobs else nullcontext() as executor:
@@ -66,7 +73,7 @@ def _sync(
     watch.lap("load")
 
     # Input files and the network are checked before the bases, so bad input fails fast.
-    maps = read_map_folder(args.maps, names, nv, args.map_base) if init == "maps" else None
+    maps = read_map_folder(args.maps, meshes, args.map_base) if init == "maps" else None
     landmarks = (
         read_landmark_folder(args.landmarks, names, nv, args.landmark_base)
         if init == "landmarks"

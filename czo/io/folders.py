@@ -141,25 +141,34 @@ def map_files(folder: Path, known: Sequence[str]) -> dict[tuple[str, str], Path]
 
 
 def read_map_folder(
-    folder: str | Path, names: Sequence[str], n_vertices: Sequence[int], base: int
+    folder: str | Path, meshes: Sequence[Mesh], base: int
 ) -> dict[tuple[int, int], np.ndarray]:
     """Read every ``{source}_{target}.map`` (or ``.npy``) of ``folder``.
+
+    Parameters
+    ----------
+    folder : the map files.
+    meshes : the shapes the files name (by mesh name); lengths, ranges and the base are
+        checked against them (:func:`czo.io.mapfiles.read_p2p`).
+    base : 0 or 1, the index base of the files.
 
     Returns
     -------
     ``{(i, j): p2p_ij}``, ``p2p_ij`` int64 ``(n_i,)`` 0-based, mapping shape ``i`` (source)
-    to shape ``j`` (target), indices into ``names``.
+    to shape ``j`` (target), indices into ``meshes``.
 
     Raises
     ------
     InputError
         Missing folder or no map file in it.
     MapError
-        A file of the wrong length or with out-of-range indices (names the file).
+        A file of the wrong length, with out-of-range indices or that reads as a far
+        smoother map with the other base (names the file).
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"map folder not found: {folder}")
+    names = [m.name for m in meshes]
     files = map_files(folder, names)
     if not files:
         raise InputError(
@@ -169,7 +178,7 @@ def read_map_folder(
     maps = {}
     for (s, t), path in files.items():
         i, j = index[s], index[t]
-        maps[(i, j)] = read_p2p(path, base=base, n_source=n_vertices[i], n_target=n_vertices[j])
+        maps[(i, j)] = read_p2p(path, base=base, source=meshes[i], target=meshes[j])
     return maps
 
 

@@ -11,6 +11,16 @@ File formats
 Files may be 0- or 1-based; every reader takes an explicit ``base`` (0 or 1) and returns
 0-based ``int64`` arrays.  Trailing blank lines are ignored; any other malformed line raises
 :class:`MapError` naming the file and the line.
+
+A wrong base is caught by the range check when the file holds 0 (read as 1-based) or ``n``
+(read as 0-based).  When both readings fit, :func:`read_p2p` given the two meshes compares
+them: a map read with the wrong base sends every vertex one vertex number away from its
+image, so mesh neighbours land far apart.  With ``spread`` the median distance on the target
+between the images of the two ends of each source edge, a reading whose spread is more than
+:data:`BASE_RATIO` times that of the other reading is refused.  Measured on the benchmark
+data, the wrong reading spreads 1.7 to 2.2 times more than the right one (TOSCA_r
+``WKSini_direct``, whose vertex numbering is spatially coherent) and 6.7 to 8 times more
+(camel_gallop); maps that are not smooth either way spread the same both ways.
 """
 
 from __future__ import annotations
@@ -21,9 +31,12 @@ from pathlib import Path
 import numpy as np
 
 from czo.errors import MapError
+from czo.geometry.mesh import Mesh
 from czo.io.atomic import atomic_write, atomic_write_text
 
-__all__ = ["MapError", "read_p2p", "write_p2p", "read_landmarks"]
+__all__ = ["BASE_RATIO", "MapError", "read_p2p", "write_p2p", "read_landmarks"]
+
+BASE_RATIO = 1.25
 
 
 def _check_base(base: int, path: Path) -> None:
@@ -94,12 +107,40 @@ def _check_range(
     return out
 
 
+def _neighbour_spread(p2p: np.ndarray, source: Mesh, target: Mesh) -> float:
+    """Median distance on ``target`` between the images of the two ends of each edge of
+    ``source`` under ``p2p`` (int ``(n_source,)``): small for a smooth map."""
+    f = source.faces
+    a, b = f.ravel(), np.roll(f, -1, axis=1).ravel()
+    return float(
+        np.median(np.linalg.norm(target.vertices[p2p[a]] - target.vertices[p2p[b]], axis=1))
+    )
+
+
+def _check_base_reading(p2p: np.ndarray, base: int, source: Mesh, target: Mesh, path: Path) -> None:
+    """Refuse ``p2p`` (read ``base``-based) when the other base reads a far smoother map."""
+    other_base = 1 - base
+    other = p2p + (1 if base == 1 else -1)
+    if other.min() < 0 or other.max() >= target.n_vertices:
+        return
+    given = _neighbour_spread(p2p, source, target)
+    alt = _neighbour_spread(other, source, target)
+    if given > BASE_RATIO * alt:
+        raise MapError(
+            f"{path}: read as {base}-based this map tears {source.name!r} apart (neighbouring "
+            f"vertices land {given:.3g} apart on {target.name!r}, {alt:.3g} when read as "
+            f"{other_base}-based): the file looks {other_base}-based (--map-base {other_base})"
+        )
+
+
 def read_p2p(
     path: str | os.PathLike,
     *,
     base: int,
     n_source: int | None = None,
     n_target: int | None = None,
+    source: Mesh | None = None,
+    target: Mesh | None = None,
 ) -> np.ndarray:
     """Read a point-wise map ``T_ij : S_i -> S_j``.
 
@@ -109,6 +150,8 @@ def read_p2p(
     base : 0 or 1, the index base of the values in the file (for ``.npy`` too).
     n_source : expected number of entries ``n_i`` (vertices of the source), checked if given.
     n_target : number of vertices ``n_j`` of the target; values are range-checked if given.
+    source, target : the two meshes; when given they set ``n_source`` and ``n_target`` and
+        the base is checked against the other reading (module docstring).
 
     Returns
     -------
@@ -122,6 +165,8 @@ def read_p2p(
     """
     path = Path(path)
     _check_base(base, path)
+    if source is not None and target is not None:
+        n_source, n_target = source.n_vertices, target.n_vertices
     if path.suffix.lower() == ".npy":
         if not path.is_file():
             raise FileNotFoundError(f"file not found: {path}")
@@ -142,7 +187,10 @@ def read_p2p(
         raise MapError(
             f"{path}: {ids.shape[0]} entries, expected {n_source} (one per source vertex)"
         )
-    return _check_range(ids, base, n_target, path, "target vertex", unit)
+    p2p = _check_range(ids, base, n_target, path, "target vertex", unit)
+    if source is not None and target is not None:
+        _check_base_reading(p2p, base, source, target, path)
+    return p2p
 
 
 def write_p2p(path: str | os.PathLike, p2p: np.ndarray, *, base: int = 0) -> None:
