@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import mean_error
 
 import czo
 from czo.cli import main
@@ -547,24 +548,33 @@ def _run_here(argv: list[str]) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(argv, rc, out.getvalue(), err.getvalue())
 
 
-@pytest.fixture(scope="module")
-def cli_runs(data, tmp_path_factory):
-    """Every case of :data:`CASES`: ``{name: (case, w, needles, before, proc)}``; the
-    subprocess cases run at once."""
+def _prepare(data: Path, tmp_path_factory, subprocess_cases: bool) -> dict:
+    """``{name: (case, w, needles, snapshot of case.keep, argv)}`` for the chosen cases."""
     prepared = {}
     for name, case in CASES.items():
-        w = tmp_path_factory.mktemp("case")
-        _copy_data(data, w)
-        needles = case.setup(w)
-        argv = case.argv(w)
-        prepared[name] = (case, w, needles, _snapshot(w, case.keep), argv)
-    sub = [name for name, case in CASES.items() if case.subprocess]
+        if case.subprocess == subprocess_cases:
+            w = tmp_path_factory.mktemp("case")
+            _copy_data(data, w)
+            needles = case.setup(w)
+            argv = case.argv(w)
+            prepared[name] = (case, w, needles, _snapshot(w, case.keep), argv)
+    return prepared
+
+
+@pytest.fixture(scope="module")
+def cli_here(data, tmp_path_factory):
+    """The in-process cases: ``{name: (case, w, needles, before, proc)}``."""
+    prepared = _prepare(data, tmp_path_factory, False)
+    return {name: (*p[:4], _run_here(p[4])) for name, p in prepared.items()}
+
+
+@pytest.fixture(scope="module")
+def cli_sub(data, tmp_path_factory):
+    """The subprocess cases, run at once: ``{name: (case, w, needles, before, proc)}``."""
+    prepared = _prepare(data, tmp_path_factory, True)
     with ThreadPoolExecutor(4) as pool:
-        runs = dict(zip(sub, pool.map(_run, [prepared[n][4] for n in sub]), strict=True))
-    for name in prepared:
-        if name not in runs:
-            runs[name] = _run_here(prepared[name][4])
-    return {name: (*prepared[name][:4], runs[name]) for name in prepared}
+        procs = list(pool.map(_run, [p[4] for p in prepared.values()]))
+    return {name: (*p[:4], proc) for (name, p), proc in zip(prepared.items(), procs, strict=True)}
 
 
 def assert_clean_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
@@ -578,9 +588,13 @@ def assert_clean_error(proc: subprocess.CompletedProcess, *needles: str) -> None
         assert needle in errors[0], errors[0]
 
 
-@pytest.mark.parametrize("name", list(CASES))
-def test_cli_refuses_hostile_input(name, cli_runs):
-    case, w, needles, before, proc = cli_runs[name]
+@pytest.mark.parametrize(
+    "name",
+    [pytest.param(n, marks=pytest.mark.slow) if c.subprocess else n for n, c in CASES.items()],
+)
+def test_cli_refuses_hostile_input(name, request):
+    runs = request.getfixturevalue("cli_sub" if CASES[name].subprocess else "cli_here")
+    case, w, needles, before, proc = runs[name]
     assert_clean_error(proc, *needles)
     assert _snapshot(w, case.keep) == before  # nothing replaced
     assert not list(w.rglob("*.tmp"))
@@ -618,6 +632,7 @@ sys.exit(main(sys.argv[3:]))
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "sig, where, rc",
     [("SIGTERM", "write", 143), ("SIGINT", "write", 130), ("SIGTERM", "refine", 143),
@@ -740,6 +755,7 @@ def test_unwritable_cache_runs_without_it(how, coll, tmp_path):
     assert not cache.is_dir() or not list(cache.iterdir())
 
 
+@pytest.mark.slow
 def test_cli_sync_with_a_damaged_and_a_read_only_cache(data, tmp_path):
     ref, _ = read_result(data / "result.npz")
     damaged = tmp_path / "damaged"
@@ -798,13 +814,11 @@ def _czo() -> czo.ConsistentZoomOut:
     return czo.ConsistentZoomOut(k_init=6, k_final=K_FINAL, step=3)
 
 
-def mean_error(coll, res, pairs) -> float:
-    errs = []
-    for i, j in pairs:
-        v = coll.meshes[j].vertices
-        p2p = res.p2p(i, j)[: coll.meshes[i].n_vertices]
-        errs.append(np.linalg.norm(v[p2p] - v[coll.ground_truth(i, j)], axis=1).mean())
-    return float(np.mean(errs))
+def network_error(coll, res, pairs) -> float:
+    """Mean error of ``res`` on ``pairs`` on the collection's own vertices (loose pieces,
+    appended last, left out)."""
+    n = [m.n_vertices for m in coll.meshes]
+    return float(np.mean([mean_error(coll, i, j, res.p2p(i, j)[: n[i]]) for i, j in pairs]))
 
 
 METHODS = ["czo-iso", "czo", "zoomout", "fn", "icsm", "icp", "fn+zoomout"]
@@ -881,8 +895,8 @@ def test_meshes_at_another_scale_are_normalised_and_keep_it(coll, shapes, networ
         np.testing.assert_allclose(s.basis.evals[1:], ref.basis.evals[1:], rtol=1e-8)
     pairs = network.edges
     big_net = czo.MapNetwork.from_shapes(big, network.maps)  # hashes of the normalised meshes
-    assert mean_error(coll, _czo().fit(scaled, big_net), pairs) == pytest.approx(
-        mean_error(coll, _czo().fit(shapes, network), pairs), rel=0.02
+    assert network_error(coll, _czo().fit(scaled, big_net), pairs) == pytest.approx(
+        network_error(coll, _czo().fit(shapes, network), pairs), rel=0.02
     )
 
 
@@ -903,8 +917,10 @@ def test_fewer_samples_than_k_final_is_refused(coll, network):
 
 def test_shape_checks_its_own_parts(shapes):
     s = shapes[0]
-    with pytest.raises(ValueError, match="distinct vertex indices"):
+    with pytest.raises(ValueError, match="samples must be distinct"):
         Shape(s.mesh, s.basis, np.array([0, 0, 1]))
+    with pytest.raises(MapError, match=rf"samples: values out of range \[0, {s.n_vertices - 1}\]"):
+        Shape(s.mesh, s.basis, np.array([0, s.n_vertices]))
     with pytest.raises(ValueError, match="basis has"):
         Shape(s.mesh, shapes[1].basis, s.samples)
     with pytest.raises(TypeError, match="czo.Mesh and a czo.Basis"):
@@ -951,8 +967,12 @@ def _with_pieces(mesh: Mesh, seed: int) -> Mesh:
 
 def test_loose_pieces_follow_the_main_surface(coll, shapes, network):
     meshes = [_with_pieces(m, t) if t in (1, 3) else m for t, m in enumerate(coll.meshes)]
-    with pytest.warns(UserWarning, match="shape_01: 4 connected components.*36 vertices"):
+    with pytest.warns(UserWarning) as caught:
         pieces = czo.prepare_shapes(meshes, K_FINAL, n_samples=100, cache=False)
+    found = sorted(str(w.message).split(":")[0] for w in caught)
+    assert found == ["shape_01", "shape_03"]
+    assert all("4 connected components" in str(w.message) for w in caught)
+    assert "the other 36 vertices" in str(caught[0].message)
     from scipy.spatial import cKDTree
 
     maps = {}
@@ -962,7 +982,7 @@ def test_loose_pieces_follow_the_main_surface(coll, shapes, network):
     net = czo.MapNetwork.from_shapes(pieces, maps)
     res = _czo().fit(pieces, net)
     clean = _czo().fit(shapes, network)
-    err, ref = mean_error(coll, res, network.edges), mean_error(coll, clean, network.edges)
+    err, ref = network_error(coll, res, network.edges), network_error(coll, clean, network.edges)
     assert err < 1.1 * ref, (err, ref)
     # A vertex of a loose piece goes where its nearest vertex of the main surface goes.
     n1 = coll.meshes[1].n_vertices

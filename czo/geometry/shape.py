@@ -14,6 +14,7 @@ from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis, compute_basis
 from czo.io.meshes import load_mesh
 from czo.parallel import iter_tasks
+from czo.validation import check_indices
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,7 +30,8 @@ class Shape:
     Raises
     ------
     TypeError, ValueError
-        On construction, for a basis or samples that do not fit the mesh.
+        On construction, for a basis or samples that do not fit the mesh (samples: a
+        :class:`~czo.errors.MapError` from :func:`czo.validation.check_indices`).
     """
 
     mesh: Mesh
@@ -47,17 +49,10 @@ class Shape:
             raise ValueError(
                 f"shape {self.name!r}: basis has {self.basis.n_vertices} rows for {n} vertices"
             )
-        s = np.asarray(self.samples)
-        if s.ndim != 1 or s.size == 0 or not np.issubdtype(s.dtype, np.integer):
-            raise ValueError(
-                f"shape {self.name!r}: samples must be a non-empty 1-D integer array, got "
-                f"shape {s.shape} dtype {s.dtype}"
-            )
-        if s.min() < 0 or s.max() >= n or np.unique(s).size != s.size:
-            raise ValueError(
-                f"shape {self.name!r}: samples must be distinct vertex indices in [0, {n - 1}]"
-            )
-        object.__setattr__(self, "samples", s.astype(np.int64, copy=False))
+        s = check_indices(self.samples, n, f"shape {self.name!r}: samples")
+        if s.size == 0 or np.unique(s).size != s.size:
+            raise ValueError(f"shape {self.name!r}: samples must be distinct, and at least one")
+        object.__setattr__(self, "samples", s)
 
     @property
     def name(self) -> str:
