@@ -886,12 +886,13 @@ def test_prepare_shapes_takes_trimesh_pairs_and_paths(coll, shapes, data):
             czo.prepare_shapes(bad, K_FINAL, cache=False)
 
 
-def test_meshes_at_another_scale_are_normalised_and_keep_it(coll, shapes, network):
-    big = [replace(m, vertices=3.0 * m.vertices) for m in coll.meshes]
+def test_meshes_at_other_scales_are_normalised_and_keep_it(coll, shapes, network):
+    # Shape t scaled by 1 + t: used as given, the maps were 1.55 times worse.
+    big = [replace(m, vertices=(1.0 + t) * m.vertices) for t, m in enumerate(coll.meshes)]
     scaled = czo.prepare_shapes(big, K_FINAL, n_samples=100, cache=False)
-    for s, ref in zip(scaled, shapes, strict=True):
+    for t, (s, ref) in enumerate(zip(scaled, shapes, strict=True)):
         assert s.mesh.area == pytest.approx(1.0, rel=1e-12)
-        assert s.mesh.scale == pytest.approx(ref.mesh.scale / 3.0, rel=1e-12)
+        assert s.mesh.scale == pytest.approx(ref.mesh.scale / (1.0 + t), rel=1e-12)
         np.testing.assert_allclose(s.basis.evals[1:], ref.basis.evals[1:], rtol=1e-8)
     pairs = network.edges
     big_net = czo.MapNetwork.from_shapes(big, network.maps)  # hashes of the normalised meshes

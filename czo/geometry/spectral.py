@@ -165,7 +165,7 @@ def _digest(evals: np.ndarray, evecs: np.ndarray, mass: np.ndarray) -> str:
 def _read_entry(path: Path, header: dict, n: int, k: int) -> tuple[Basis | None, str]:
     """The cached basis, or ``(None, why it cannot be used)``."""
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             arrays = {key: z[key] for key in ("evals", "evecs", "mass", "header")}
     except Exception as exc:  # a cache entry may be damaged in any way: never fatal
         return None, f"unreadable ({type(exc).__name__}: {exc})"
