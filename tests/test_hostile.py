@@ -660,6 +660,26 @@ def test_interrupted_sync_keeps_the_old_result(sig, where, rc, data, tmp_path):
     )
 
 
+@pytest.mark.slow
+def test_interrupted_add_keeps_the_result_it_replaces(data, tmp_path):
+    _copy_data(data, tmp_path)
+    _new_maps(tmp_path)
+    argv = [*_add(tmp_path, "--map-base", "0")[:-2], "--cache", str(data / "cache")]
+    before = _snapshot(tmp_path, ("result.npz", "newmaps", "new.off"))
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(_INJECT), "SIGTERM", "write", *argv],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert proc.returncode == 143, proc.stderr
+    assert proc.stderr.strip() == "czo: terminated by SIGTERM: no file was left half-written"
+    assert _snapshot(tmp_path, ("result.npz", "newmaps", "new.off")) == before
+    assert not list(tmp_path.glob(".*"))
+
+
 # --------------------------------------------------------------------------- caches
 
 
@@ -857,6 +877,53 @@ def test_same_names_other_meshes_are_refused(shapes, network, coll):
 def test_meshes_instead_of_shapes_say_what_to_pass(method, coll, network):
     with pytest.raises(TypeError, match=r"shapes\[0\] is a Mesh.*czo.prepare_shapes"):
         _method(method).fit(coll.meshes, network)
+
+
+@pytest.mark.parametrize("method", ["czo-iso", "czo", "fn"])
+def test_synchronising_a_disconnected_network_is_refused(method, shapes, network):
+    halves = {(i, j): p for (i, j), p in network.maps.items() if (i < 2) == (j < 2)}
+    net = czo.MapNetwork.from_shapes(shapes, halves, require_connected=False)
+    with pytest.raises(NetworkError, match="not connected.*not reachable from shape_00: shape_02"):
+        _method(method).fit(shapes, net)
+    # Per-edge refinement has no such need: ZoomOut refines each edge of each half.
+    assert sorted(_method("zoomout").fit(shapes, net).maps) == sorted(halves)
+
+
+def test_off_variants_read_the_same_mesh(data, tmp_path):
+    ref = load_mesh(data / "meshes" / "shape_00.off")
+    lines = _off_lines(data / "meshes" / "shape_00.off")
+    variants = {
+        "bom_crlf": "\ufeff" + "\r\n".join(lines) + "\r\n",
+        "counts_on_header": "\n".join([f"OFF {lines[1]}", *lines[2:]]) + "\n",
+        "comments_tabs": "\n".join(
+            [
+                "# made by hand",
+                "OFF",
+                lines[1] + "  # counts",
+                *(ln.replace(" ", "\t") for ln in lines[2:]),
+            ]
+        ),
+        "coff_colours": "\n".join(
+            [
+                "COFF",
+                lines[1],
+                *(ln + " 255 0 0 255" for ln in lines[2 : 2 + ref.n_vertices]),
+                *lines[2 + ref.n_vertices :],
+            ]
+        ),  # fmt: skip
+    }
+    for name, text in variants.items():
+        path = tmp_path / f"{name}.off"
+        path.write_bytes(text.encode("utf-8"))
+        mesh = load_mesh(path)
+        np.testing.assert_array_equal(mesh.vertices, ref.vertices)
+        np.testing.assert_array_equal(mesh.faces, ref.faces)
+
+
+def test_sample_count_must_be_an_integer(coll):
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="n_samples must be an integer >= 1"):
+            czo.prepare_shapes(coll.meshes[:1], K_FINAL, n_samples=bad, cache=False)
 
 
 def test_a_dict_instead_of_a_network_says_what_to_pass(shapes, coll):

@@ -140,7 +140,7 @@ class FunctionalMapNetwork:
             ``p2p_ij`` from ``C_ji = Y_i Y_j^+`` on every edge, the latent bases and the
             edge weights; stages ``"encode"``, ``"synchronize"``, ``"convert"``.
         """
-        check_fit_inputs(shapes, network, self.k, "FunctionalMapNetwork", "k")
+        check_fit_inputs(shapes, network, self.k, "FunctionalMapNetwork", "k", connected=True)
         watch = Stopwatch()
         fmaps = encode_edges(shapes, network, self.k)
         watch.lap("encode")

@@ -108,8 +108,10 @@ def prepare_shapes(
     """
     if isinstance(meshes, (Mesh, str, os.PathLike)) or not isinstance(meshes, Sequence):
         raise TypeError(f"prepare_shapes takes a list of meshes, got a {type(meshes).__name__}")
-    if n_samples is not None and (isinstance(n_samples, bool) or int(n_samples) < 1):
-        raise ValueError(f"n_samples must be >= 1 or None, got {n_samples!r}")
+    if n_samples is not None and (
+        isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 1
+    ):
+        raise ValueError(f"n_samples must be an integer >= 1 or None, got {n_samples!r}")
     unit = [_as_unit_mesh(m, t) for t, m in enumerate(meshes)]
 
     def one(mesh: Mesh) -> Shape:

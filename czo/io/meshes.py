@@ -27,7 +27,7 @@ Line = tuple[int, list[str]]  # (1-based line number, whitespace-separated field
 def _text_lines(path: Path, data: bytes) -> list[Line]:
     """Non-blank lines of ``data`` without ``#`` comments, with their line numbers."""
     try:
-        text = data.decode("utf-8")
+        text = data.decode("utf-8-sig")  # a byte-order mark is not part of the first line
     except UnicodeDecodeError as exc:
         line = data.count(b"\n", 0, exc.start) + 1
         raise MeshError(

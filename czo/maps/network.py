@@ -132,18 +132,39 @@ class MapNetwork:
             except MapError as exc:
                 raise NetworkError(str(exc)) from None
         if self.require_connected:
-            labels = component_labels(n, self.maps)
-            if len(set(labels.tolist())) > 1:
-                lone = [self.names[t] for t in range(n) if labels[t] != labels[0]]
-                raise NetworkError(
-                    f"the network is not connected: {len(set(labels.tolist()))} components; "
-                    f"not reachable from {self.names[0]}: {', '.join(lone[:5])}"
-                    + (" ..." if len(lone) > 5 else "")
+            self.check_connected()
+
+    def check_connected(self, who: str = "") -> None:
+        """Raise :class:`NetworkError` unless the edges (as undirected) connect every shape.
+
+        ``who`` (a method name) starts the message when given.
+        """
+        n = self.n_shapes
+        labels = component_labels(n, self.maps)
+        if len(set(labels.tolist())) > 1:
+            lone = [self.names[t] for t in range(n) if labels[t] != labels[0]]
+            raise NetworkError(
+                f"{who + ': ' if who else ''}the network is not connected: "
+                f"{len(set(labels.tolist()))} components; not reachable from "
+                f"{self.names[0]}: {', '.join(lone[:5])}"
+                + (" ..." if len(lone) > 5 else "")
+                + (
+                    "; a synchronisation needs one connected network (refine each part "
+                    "separately, or leave out the shapes without maps)"
+                    if who
+                    else ""
                 )
+            )
 
 
 def check_fit_inputs(
-    shapes: Sequence[Shape], network: MapNetwork, k: int, who: str, k_name: str = "k_final"
+    shapes: Sequence[Shape],
+    network: MapNetwork,
+    k: int,
+    who: str,
+    k_name: str = "k_final",
+    *,
+    connected: bool = False,
 ) -> None:
     """The one check of what every refinement method's ``fit(shapes, network)`` is given.
 
@@ -153,6 +174,9 @@ def check_fit_inputs(
     network : the initial maps (:class:`MapNetwork`).
     k : the largest spectral dimension the method uses.
     who, k_name : the method and its parameter ``k`` is, for messages.
+    connected : the method synchronises the whole network (CZO, FN), so the network must be
+        connected even when it was built with ``require_connected=False``: an isolated shape
+        would get an arbitrary latent basis and spoil the others'.
 
     Raises
     ------
@@ -161,7 +185,8 @@ def check_fit_inputs(
         a ``network`` that is not a :class:`MapNetwork`; the message says what to pass.
     NetworkError
         Shapes that are not the network's, in its order: another count, name, vertex count
-        or mesh (hash, when the network recorded them).
+        or mesh (hash, when the network recorded them); with ``connected``, a network that
+        is not connected.
     MeshError
         A shape that cannot be refined to ``k``: a basis with fewer than ``k`` eigenpairs
         or non-finite values, fewer than ``k`` samples, a mesh that is not area-normalised.
@@ -212,6 +237,8 @@ def check_fit_inputs(
                 "(its hash differs)"
             )
         _check_shape(s, k, who, k_name)
+    if connected:
+        network.check_connected(who)
 
 
 def _check_shape(s: Shape, k: int, who: str, k_name: str) -> None:

@@ -194,7 +194,7 @@ class ConsistentZoomOut:
             return self._fit(shapes, network)
 
     def _fit(self, shapes: Sequence[Shape], network: MapNetwork) -> CZOResult:
-        check_fit_inputs(shapes, network, self.k_final, type(self).__name__)
+        check_fit_inputs(shapes, network, self.k_final, type(self).__name__, connected=True)
         edges = network.edges
         if self.iso:
             edges = sorted(set(edges) | {(j, i) for i, j in edges})
