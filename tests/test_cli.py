@@ -168,6 +168,31 @@ def test_show(coll, data, synced, tmp_path):
     assert_picture(curves, 0.02)  # axes, grid and one curve
 
 
+def test_show_draws_the_map_a_to_b_that_export_writes(coll, synced, tmp_path, monkeypatch):
+    """``czo show A B`` pictures T_AB, the map ``czo export A B`` writes: B (codomain) carries
+    the colours, each vertex of A (domain) takes the colour of its image under T_AB."""
+    from czo.viz import plot
+
+    _, out = synced
+    a, b = coll.names[1], coll.names[3]
+    exported = tmp_path / "ab.npy"
+    assert main(["export", str(out), a, b, "--out", str(exported)]) == 0
+    p2p_ab = np.load(exported)
+    seen = {}
+
+    def spy(meshes, colors, path, titles=None, **kwargs):
+        seen.update(meshes=meshes, colors=colors, titles=titles)
+        return Path(path)
+
+    monkeypatch.setattr(plot, "render_meshes", spy)
+    assert main(["show", str(out), a, b, "--png", str(tmp_path / "ab.png")]) == 0
+    domain, codomain = seen["meshes"]
+    assert (domain.name, codomain.name) == (a, b)
+    np.testing.assert_array_equal(seen["colors"][1], plot.vertex_colors(codomain))
+    np.testing.assert_array_equal(seen["colors"][0], seen["colors"][1][p2p_ab])
+    assert f"{a} -> {b}" in seen["titles"][0]
+
+
 def test_show_refuses_a_changed_mesh(coll, data, synced, tmp_path):
     _, out = synced
     root = data[0]

@@ -1,9 +1,11 @@
 import numpy as np
 import pytest
 
+from czo.baselines import ICSM, FunctionalMapNetwork
 from czo.datasets.synthetic import make_collection
 from czo.evaluation.metrics import bijectivity_error, cycle_error
 from czo.geometry.shape import prepare_shapes
+from czo.maps.convert import fmap_from_p2p, pinv_mass
 from czo.maps.network import MapNetwork
 from czo.sync.consistent import ConsistentZoomOut, pairwise_czo, symmetrize
 from czo.sync.zoomout import zoomout
@@ -128,8 +130,54 @@ def test_cclb_constraints_and_history(refined):
     assert [r.k for r in res.history] == list(range(10, 51, 5))
     assert set(res.history[-1].seconds) >= {"encode", "voting", "cclb"}
     assert all(0 < w <= 1 for w in res.history[-1].weights.values())
-    fm = res.fmap(0, 1)
-    assert fm.shape == (k, k)
+
+
+def test_fmap_is_the_functional_map_of_the_reverse_point_wise_map(collection, refined):
+    """``fmap(i, j) = C_ij`` carries functions of S_i to S_j: it is Eq. (1) of ``p2p(j, i)``
+    and it sends the latent basis ``Y_i`` to ``Y_j``."""
+    _, shapes = collection
+    _, _, results = refined
+    k = SCHEDULE["k_final"]
+    for res in results.values():
+        for i, j in ((0, 1), (2, 5)):
+            C_ij = res.fmap(i, j)
+            assert C_ij.shape == (k, k)
+            Y_i, Y_j = res.cclb[i], res.cclb[j]
+            np.testing.assert_allclose(C_ij @ Y_i, Y_j, atol=1e-8)
+            phi_i, phi_j = shapes[i].basis, shapes[j].basis
+            from_p2p = fmap_from_p2p(
+                res.p2p(j, i), phi_i.evecs[:, :k], pinv_mass(phi_j.evecs[:, :k], phi_j.mass)
+            )
+
+            def gap(C, Y_i=Y_i, ref=from_p2p @ Y_i):
+                # Compared on the latent functions, where C_ij is defined.
+                return np.linalg.norm(C @ Y_i - ref) / np.linalg.norm(ref)
+
+            assert gap(C_ij) < 0.3
+            # The reverse map does not send Y_i to Y_j; a map to another shape is far off.
+            assert not np.allclose(res.fmap(j, i) @ Y_i, Y_j, atol=1e-2)
+            assert gap(res.fmap(i, j + 1)) > 2 * gap(C_ij)
+
+
+def test_weights_are_keyed_by_the_point_wise_edge(collection):
+    """Every result keys its edge weights by the point-wise edge ``(i, j)`` (map ``T_ij``)."""
+    coll, shapes = collection
+    n = N_SHAPES
+    # One direction per pair, so that (i, j) and (j, i) cannot both be keys; each 3-cycle
+    # i -> i+1 -> i+2 -> i has one backward chord.
+    edges = [(i, (i + 1) % n) for i in range(n)] + [((i + 2) % n, i) for i in range(n)]
+    rng = np.random.default_rng(5)
+    bad = (0, 1)
+    maps = {
+        e: coll.rotated_map(*e, 1.2) if e == bad else coll.noisy_map(*e, 0.03, rng) for e in edges
+    }
+    net = MapNetwork.from_shapes(shapes, maps)
+    czo = ConsistentZoomOut(iso=False, k_init=10, k_final=20, step=10).fit(shapes, net)
+    icsm = ICSM(k=20).fit(shapes, net)
+    fn = FunctionalMapNetwork(k=20).fit(shapes, net)
+    for weights in (czo.history[0].weights, czo.history[-1].weights, icsm.weights, fn.weights):
+        assert set(weights) == set(edges)
+        assert min(weights, key=weights.get) == bad  # the wrong map has the lowest weight
 
 
 def test_same_seed_same_result(collection, refined):

@@ -87,48 +87,56 @@ def test_checker_colors_alternate_between_two_shades():
     np.testing.assert_allclose(checker[~plain], 0.6 + 0.4 * base[~plain])
 
 
-def test_identity_map_gives_target_the_source_colours():
-    source = torus()
+def test_identity_map_gives_the_domain_the_codomain_colours():
+    codomain = torus()
     for texture in ("color", "checker"):
-        colors_source, colors_target = plot.transfer_colors(
-            source, source, np.arange(source.n_vertices), texture=texture
+        colors_domain, colors_codomain = plot.transfer_colors(
+            codomain, codomain, np.arange(codomain.n_vertices), texture=texture
         )
-        np.testing.assert_array_equal(colors_target, colors_source)
+        np.testing.assert_array_equal(colors_domain, colors_codomain)
     # Same surface, new numbering: the true map pulls back the colour of each point.
-    source = bumpy_sphere()
-    target, p2p_target_to_source = permuted_copy(source)
-    colors_source, colors_target = plot.transfer_colors(source, target, p2p_target_to_source)
-    np.testing.assert_array_equal(colors_source, plot.vertex_colors(source))
-    np.testing.assert_array_equal(colors_target, colors_source[p2p_target_to_source])
-    np.testing.assert_allclose(colors_target, plot.vertex_colors(target), atol=1e-12)
+    codomain = bumpy_sphere()
+    domain, p2p_domain_to_codomain = permuted_copy(codomain)
+    colors_domain, colors_codomain = plot.transfer_colors(
+        domain=domain, codomain=codomain, p2p_domain_to_codomain=p2p_domain_to_codomain
+    )
+    np.testing.assert_array_equal(colors_codomain, plot.vertex_colors(codomain))
+    np.testing.assert_array_equal(colors_domain, colors_codomain[p2p_domain_to_codomain])
+    np.testing.assert_allclose(colors_domain, plot.vertex_colors(domain), atol=1e-12)
 
 
-def test_render_color_transfer_draws_the_pulled_back_colours(tmp_path, monkeypatch):
-    source = bumpy_sphere()
-    target, p2p_target_to_source = permuted_copy(source)
+def test_render_color_transfer_draws_the_domain_in_the_codomain_colours(tmp_path, monkeypatch):
+    codomain = bumpy_sphere(name="b")
+    domain, p2p_domain_to_codomain = permuted_copy(codomain)
     seen = {}
     real = plot.render_meshes
 
     def spy(meshes, colors, path, titles=None, **kwargs):
-        seen["meshes"], seen["colors"] = meshes, colors
+        seen["meshes"], seen["colors"], seen["titles"] = meshes, colors, titles
         return real(meshes, colors, path, titles, **kwargs)
 
     monkeypatch.setattr(plot, "render_meshes", spy)
-    out = plot.render_color_transfer(source, target, p2p_target_to_source, tmp_path / "t.png")
-    assert out == tmp_path / "t.png"
-    assert seen["meshes"] == [source, target]
-    np.testing.assert_array_equal(seen["colors"][0], plot.vertex_colors(source))
-    np.testing.assert_array_equal(
-        seen["colors"][1], plot.vertex_colors(source)[p2p_target_to_source]
+    out = plot.render_color_transfer(
+        domain=domain,
+        codomain=codomain,
+        p2p_domain_to_codomain=p2p_domain_to_codomain,
+        path=tmp_path / "t.png",
     )
+    assert out == tmp_path / "t.png"
+    assert seen["meshes"] == [domain, codomain]  # read left to right: domain -> codomain
+    np.testing.assert_array_equal(seen["colors"][1], plot.vertex_colors(codomain))
+    np.testing.assert_array_equal(
+        seen["colors"][0], plot.vertex_colors(codomain)[p2p_domain_to_codomain]
+    )
+    assert seen["titles"] == ("b_shuffled -> b", "b (colours)")
 
 
 @pytest.mark.parametrize("texture", ["color", "checker"])
 def test_render_color_transfer_writes_a_real_png(tmp_path, texture):
-    source, target = bumpy_sphere(seed=0, name="a"), bumpy_sphere(seed=1, name="b")
-    p2p = np.random.default_rng(0).integers(0, source.n_vertices, target.n_vertices)
+    domain, codomain = bumpy_sphere(seed=0, name="a"), bumpy_sphere(seed=1, name="b")
+    p2p = np.random.default_rng(0).integers(0, codomain.n_vertices, domain.n_vertices)
     path = plot.render_color_transfer(
-        source, target, p2p, tmp_path / "sub" / "pair.png", texture=texture, size_px=(641, 333)
+        domain, codomain, p2p, tmp_path / "sub" / "pair.png", texture=texture, size_px=(641, 333)
     )
     assert_picture(path, (641, 333))
     assert sorted(p.name for p in path.parent.iterdir()) == ["pair.png"]  # no temp files
@@ -147,19 +155,19 @@ def test_render_meshes_default_size_view_and_overwrite(tmp_path):
 
 
 def test_render_map_grid(tmp_path):
-    source = bumpy_sphere(name="src")
-    targets = [permuted_copy(source, seed=s)[0] for s in (1, 2, 3)]
-    maps = [permuted_copy(source, seed=s)[1] for s in (1, 2, 3)]
-    path = plot.render_map_grid(source, targets, maps, tmp_path / "grid.png")
+    codomain = bumpy_sphere(name="src")
+    domains = [permuted_copy(codomain, seed=s)[0] for s in (1, 2, 3)]
+    maps = [permuted_copy(codomain, seed=s)[1] for s in (1, 2, 3)]
+    path = plot.render_map_grid(codomain, domains, maps, tmp_path / "grid.png")
     rgb = assert_picture(path)
     assert rgb.shape[0] > 1.5 * 360  # 2 x 2 grid
 
 
 def test_render_5k_vertex_pair(tmp_path):
-    source = torus(100, 50)
-    assert (source.n_vertices, source.n_faces) == (5000, 10000)
-    target, p2p_target_to_source = permuted_copy(source)
-    plot.render_color_transfer(source, target, p2p_target_to_source, tmp_path / "big.png")
+    codomain = torus(100, 50)
+    assert (codomain.n_vertices, codomain.n_faces) == (5000, 10000)
+    domain, p2p_domain_to_codomain = permuted_copy(codomain)
+    plot.render_color_transfer(domain, codomain, p2p_domain_to_codomain, tmp_path / "big.png")
     assert_picture(tmp_path / "big.png")
 
 
@@ -174,13 +182,13 @@ def test_render_5k_vertex_pair(tmp_path):
     ],
 )
 def test_bad_maps_raise_naming_the_meshes(tmp_path, bad, message):
-    source, target = bumpy_sphere(name="cat0"), torus(name="cat1")  # 600 and 800 vertices
+    codomain, domain = bumpy_sphere(name="cat0"), torus(name="cat1")  # 600 and 800 vertices
     path = tmp_path / "bad.png"
     with pytest.raises(ValueError, match=message) as info:
-        plot.render_color_transfer(source, target, bad, path)
-    assert "'cat0'" in str(info.value) and "'cat1'" in str(info.value)
-    with pytest.raises(ValueError, match=r"p2p_targets_to_source\[1\].*'cat1'.*'cat0'"):
-        plot.render_map_grid(source, [source, target], [np.arange(600), bad], path)
+        plot.render_color_transfer(domain, codomain, bad, path)
+    assert "domain mesh 'cat1' -> codomain mesh 'cat0'" in str(info.value)
+    with pytest.raises(ValueError, match=r"p2p_domains_to_codomain\[1\].*'cat1'.*'cat0'"):
+        plot.render_map_grid(codomain, [codomain, domain], [np.arange(600), bad], path)
     assert not path.exists()
 
 

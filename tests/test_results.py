@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ from czo.io.results import (
     save_result,
 )
 from czo.maps.network import MapNetwork
-from czo.sync.consistent import ConsistentZoomOut, CZOResult
+from czo.sync.consistent import ConsistentZoomOut, CZOResult, IterationRecord
 
 SCHEDULE = dict(k_init=10, k_final=30, step=5)
 
@@ -167,6 +168,27 @@ def test_newer_version_and_corrupt_files(fitted, tmp_path):
     truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     with pytest.raises(ResultError):
         load_result(truncated)
+
+
+def test_weights_are_stored_by_point_wise_edge_and_version_1_files_still_read(fitted, tmp_path):
+    result, _, meta = fitted
+    # One-way edges with distinct weights, so that a swapped key would show.
+    weights = {(0, 1): 0.5, (1, 2): 0.25, (3, 1): 1.0}
+    history = [IterationRecord(30, weights, {"encode": 0.1})]
+    good = save_result(replace(result, history=history), tmp_path / "r.npz", meta)
+    with np.load(good) as z:
+        edges = map(tuple, z["weight_edges"].tolist())
+        stored = dict(zip(edges, z["history_weights"][0], strict=True))
+    assert stored == weights
+    assert read_result(good)[0].history[0].weights == weights
+    # Version 1 wrote the functional edge (j, i) of each point-wise edge (i, j).
+    old = tmp_path / "v1.npz"
+    with np.load(good) as z:
+        functional = z["weight_edges"][:, ::-1]
+    _rewrite(good, old, format_version=np.array(1), weight_edges=functional)
+    back, meta1 = read_result(old)
+    assert meta1.format_version == 1
+    assert back.history[0].weights == weights
 
 
 def test_atomic_write_leaves_no_temporary_file(fitted, tmp_path, monkeypatch):

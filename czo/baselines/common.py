@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from czo.geometry.shape import Shape
-from czo.maps.convert import p2p_from_fmap
+from czo.maps.convert import compose_p2p, fmap_from_p2p, p2p_from_fmap
 from czo.maps.network import MapNetwork, shape_index
 from czo.parallel import run_tasks
 from czo.sync.encode import sample_pinv
@@ -96,7 +96,7 @@ class EdgeMapsResult:
             return np.arange(self.n_vertices[nodes[0]], dtype=np.int64)
         p2p = self.maps[(nodes[0], nodes[1])]
         for s, t in zip(nodes[1:-1], nodes[2:], strict=True):
-            p2p = self.maps[(s, t)][p2p]
+            p2p = compose_p2p(p2p, self.maps[(s, t)])
         return p2p
 
 
@@ -110,7 +110,7 @@ def encode_edges(
     """
     pinvs = [sample_pinv(s, k) for s in shapes]
     return {
-        (j, i): pinvs[i] @ shapes[j].basis.evecs[p2p[shapes[i].samples], :k]
+        (j, i): fmap_from_p2p(p2p[shapes[i].samples], shapes[j].basis.evecs[:, :k], pinvs[i])
         for (i, j), p2p in network.maps.items()
     }
 

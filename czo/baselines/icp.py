@@ -23,7 +23,7 @@ import numpy as np
 
 from czo.baselines.common import EdgeMapsResult
 from czo.geometry.shape import Shape
-from czo.maps.knn import nearest_neighbors
+from czo.maps.convert import p2p_from_fmap
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.parallel import run_tasks
 
@@ -60,12 +60,12 @@ class _EdgeICP:
         fmap_ji = orthogonal_procrustes(phi_i, sj.basis.evecs[self.maps[edge][si.samples], :k])
         sub = None
         for _ in range(self.n_iter):
-            new = nearest_neighbors(phi_i, phi_j @ fmap_ji.T, n_jobs=1)
+            new = p2p_from_fmap(fmap_ji, phi_j, phi_i, n_jobs=1)  # Eq. (2) on the samples
             if sub is not None and np.array_equal(new, sub):
                 break
             sub = new
             fmap_ji = orthogonal_procrustes(phi_i, phi_j[sub])
-        return nearest_neighbors(si.basis.evecs[:, :k], sj.basis.evecs[:, :k] @ fmap_ji.T, n_jobs=1)
+        return p2p_from_fmap(fmap_ji, sj.basis.evecs, si.basis.evecs, n_jobs=1)
 
 
 class SpectralICP:

@@ -30,14 +30,24 @@ def cmd_show(args: argparse.Namespace) -> int:
     from czo.viz.plot import render_color_transfer
 
     i, j = shape_position(meta.names, args.a), shape_position(meta.names, args.b)
-    source = load_result_mesh(meta, i, args.mesh_dir)
-    target = load_result_mesh(meta, j, args.mesh_dir)
-    # Colours live on A and are pulled back to B through T_BA, so B shows where A maps.
-    p2p_ba = map_of(result, j, i)
+    domain = load_result_mesh(meta, i, args.mesh_dir)
+    codomain = load_result_mesh(meta, j, args.mesh_dir)
+    # The map A -> B, the one `czo export A B` writes: B carries the colours, and each
+    # vertex of A takes the colour of its image on B.
+    p2p_ab = map_of(result, i, j)
+    label = meta.method or "result"
     render_color_transfer(
-        source, target, p2p_ba, png, titles=(f"{args.a} (source)", args.b), texture=args.texture
+        domain,
+        codomain,
+        p2p_ab,
+        png,
+        titles=(f"{args.a} -> {args.b} ({label})", f"{args.b} (colours)"),
+        texture=args.texture,
     )
-    print(f"wrote {png}: colours of {args.a} carried to {args.b} by the map ({args.texture})")
+    print(
+        f"wrote {png}: the map {args.a} -> {args.b}, {args.a} painted with the colours of "
+        f"its images on {args.b} ({args.texture})"
+    )
     return 0
 
 
@@ -93,13 +103,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``czo show`` sub-command to ``sub``."""
     p = sub.add_parser(
         "show",
-        help="picture of a map (colour transfer) or error curves",
-        description="Render A (coloured) beside B coloured through the map, or with --curves "
-        "the cumulative geodesic error curve against a dataset's ground truth.",
+        help="picture of the map A -> B (colour transfer) or error curves",
+        description="Picture of the map A -> B (the one czo export A B writes): B is coloured "
+        "and each vertex of A takes the colour of its image on B. With --curves: the "
+        "cumulative geodesic error curve against a dataset's ground truth.",
     )
     p.add_argument("result", metavar="RESULT", help="result file written by czo sync")
-    p.add_argument("a", metavar="A", nargs="?", help="source shape (coloured)")
-    p.add_argument("b", metavar="B", nargs="?", help="target shape")
+    p.add_argument(
+        "a", metavar="A", nargs="?", help="domain of the map A -> B (painted through the map)"
+    )
+    p.add_argument("b", metavar="B", nargs="?", help="codomain of the map A -> B (coloured)")
     p.add_argument("--png", required=True, metavar="FILE", help="output picture")
     p.add_argument("--texture", choices=("color", "checker"), default="color")
     p.add_argument("--curves", action="store_true", help="error curves (needs --gt)")

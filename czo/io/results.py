@@ -43,7 +43,10 @@ __all__ = [
 ]
 
 FORMAT_NAME = "czo-result"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+# Version 1 keyed the CZO weights by the functional edge: its `weight_edges` row (a, b) is
+# the point-wise edge (b, a) of version 2.
+_FUNCTIONAL_WEIGHT_EDGES = 1
 
 _KINDS = ("embeddings", "edge_maps")
 
@@ -261,11 +264,14 @@ def _text(z, key: str, path: Path) -> str:
     return str(_get(z, key, path)[()])
 
 
-def _history(z, path: Path) -> list[IterationRecord]:
+def _history(z, path: Path, version: int) -> list[IterationRecord]:
     ks = _get(z, "history_k", path)
     stages = [str(s) for s in _get(z, "history_stages", path)]
     seconds = _get(z, "history_seconds", path)
-    wedges = [tuple(int(v) for v in e) for e in _get(z, "weight_edges", path)]
+    rows = _get(z, "weight_edges", path).reshape(-1, 2)
+    if version <= _FUNCTIONAL_WEIGHT_EDGES:
+        rows = rows[:, ::-1]
+    wedges = [(int(a), int(b)) for a, b in rows]
     weights = _get(z, "history_weights", path)
     out = []
     for t, k in enumerate(ks):
@@ -345,7 +351,7 @@ def _read(z, path: Path) -> tuple[CZOResult | EdgeMapsResult, ResultMeta]:
             names=list(meta.names),
             embeddings=embeddings,
             cclb=list(cclb),
-            history=_history(z, path),
+            history=_history(z, path, version),
             params=params,
         )
     elif kind == "edge_maps":

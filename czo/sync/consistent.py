@@ -40,7 +40,8 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from czo.geometry.shape import Shape
-from czo.maps.knn import mutual_nearest_neighbors, nearest_neighbors
+from czo.maps.convert import fmap_from_p2p, p2p_from_embeddings
+from czo.maps.knn import mutual_nearest_neighbors
 from czo.maps.network import MapNetwork, check_fit_inputs, shape_index
 from czo.parallel import run_tasks
 from czo.sync.encode import sample_pinv
@@ -52,7 +53,15 @@ from czo.timing import Stopwatch
 
 @dataclass(frozen=True)
 class IterationRecord:
-    """What one iteration did: its dimension, edge weights and time per stage (seconds)."""
+    """What one iteration did: its dimension, edge weights and time per stage (seconds).
+
+    Attributes
+    ----------
+    k : spectral dimension of the iteration.
+    weights : ``{(i, j): omega}``, the consistency weight of the point-wise edge ``(i, j)``
+        (map ``T_ij``, encoded as ``C_ji``); CZO-iso weighs both directions of every pair.
+    seconds : wall time per stage.
+    """
 
     k: int
     weights: dict[tuple[int, int], float]
@@ -97,7 +106,7 @@ class CZOResult:
         """
         a, b = self.index(i), self.index(j)
         emb_i = self.embeddings[a] if vertices is None else self.embeddings[a][vertices]
-        return nearest_neighbors(emb_i, self.embeddings[b], n_jobs=n_jobs)
+        return p2p_from_embeddings(emb_i, self.embeddings[b], n_jobs=n_jobs)
 
     def fmap(self, i: int | str, j: int | str) -> np.ndarray:
         """Functional map ``C_ij = Y_j Y_i^+`` (``(k, k)``): functions of ``S_i`` to ``S_j``."""
@@ -198,19 +207,19 @@ class ConsistentZoomOut:
         edges = network.edges
         if self.iso:
             edges = sorted(set(edges) | {(j, i) for i, j in edges})
-        # Sample-level images: the first encoding uses the given dense images.
-        images = {
-            (i, j): shapes[j].basis.evecs[network.maps[(i, j)][shapes[i].samples]]
-            for (i, j) in network.edges
-        }
+        # T_ij on the samples of S_i (vertices of S_j): first the given maps, then Eq. (5).
+        p2p_samples = {(i, j): network.maps[(i, j)][shapes[i].samples] for (i, j) in network.edges}
         history: list[IterationRecord] = []
         ks = self.progress(self.ks) if self.progress is not None else self.ks
         Ys: list[np.ndarray] = []
         for t, k in enumerate(ks):
             watch = Stopwatch()
             pinvs = [sample_pinv(s, k) for s in shapes]
-            # C_ji from T_ij, stored under the functional direction (j, i).
-            fmaps = {(j, i): pinvs[i] @ rows[:, :k] for (i, j), rows in images.items()}
+            # Eq. (1): C_ji from T_ij, stored under the functional direction (j, i).
+            fmaps = {
+                (j, i): fmap_from_p2p(p2p, shapes[j].basis.evecs[:, :k], pinvs[i])
+                for (i, j), p2p in p2p_samples.items()
+            }
             watch.lap("encode")
             if self.iso:
                 fmaps = symmetrize(fmaps)
@@ -235,12 +244,14 @@ class ConsistentZoomOut:
             watch.lap("cclb")
             if t + 1 < len(self.ks):
                 emb = [s.basis.evecs[s.samples, :k] @ Y for s, Y in zip(shapes, Ys, strict=True)]
-                images = {
-                    (i, j): shapes[j].basis.evecs[shapes[j].samples[m]]
+                p2p_samples = {
+                    (i, j): shapes[j].samples[m]
                     for (i, j), m in _sample_maps(emb, edges, self.executor).items()
                 }
                 watch.lap("p2p")
-            history.append(IterationRecord(k, weights, watch.seconds))
+            # Weights are computed on the functional edges (j, i); recorded point-wise.
+            pointwise = {(i, j): w for (j, i), w in weights.items()}
+            history.append(IterationRecord(k, pointwise, watch.seconds))
         k = self.ks[-1]
         embeddings = [s.basis.evecs[:, :k] @ Y for s, Y in zip(shapes, Ys, strict=True)]
         return CZOResult(

@@ -17,8 +17,7 @@ from threadpoolctl import threadpool_limits
 
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis
-from czo.maps.convert import check_p2p, pinv_lstsq
-from czo.maps.knn import nearest_neighbors
+from czo.maps.convert import check_p2p, fmap_from_p2p, p2p_from_fmap, pinv_lstsq
 
 __all__ = ["ZoomOutResult", "zoomout", "dimension_schedule"]
 
@@ -101,20 +100,19 @@ def zoomout(
         samples_j = _samples(basis_j, vertices_j, n_samples, seed)
     phi_i = basis_i.evecs[samples_i]
     phi_j_samples = basis_j.evecs[samples_j]
-    # The first encoding uses the given dense images; later ones map samples to samples.
-    target_rows = basis_j.evecs[p2p_ij[samples_i]]
+    # T_ij on the samples of S_i, as vertices of S_j: first the given map, then Eq. (2).
+    p2p_samples = p2p_ij[samples_i]
     fmap_ji = None
     # Small products: one BLAS thread is faster than two fighting over them.
     with threadpool_limits(1):
         for t, k in enumerate(ks):
-            fmap_ji = pinv_lstsq(phi_i[:, :k], "zoomout source shape") @ target_rows[:, :k]
+            fmap_ji = fmap_from_p2p(
+                p2p_samples, basis_j.evecs[:, :k], pinv_lstsq(phi_i[:, :k], "zoomout source shape")
+            )
             if t + 1 < len(ks):
-                sub = nearest_neighbors(
-                    phi_i[:, :k], phi_j_samples[:, :k] @ fmap_ji.T, n_jobs=n_jobs
-                )
-                target_rows = phi_j_samples[sub]
-    k = ks[-1]
-    dense = nearest_neighbors(basis_i.evecs[:, :k], basis_j.evecs[:, :k] @ fmap_ji.T, n_jobs=n_jobs)
+                sub = p2p_from_fmap(fmap_ji, phi_j_samples, phi_i, n_jobs=n_jobs)
+                p2p_samples = samples_j[sub]
+    dense = p2p_from_fmap(fmap_ji, basis_j.evecs, basis_i.evecs, n_jobs=n_jobs)
     return ZoomOutResult(dense, fmap_ji, time.perf_counter() - t0)
 
 

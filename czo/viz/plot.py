@@ -8,10 +8,11 @@ the lighting follows the camera, and the mesh fills its panel instead of sitting
 backend: every figure is a :class:`matplotlib.figure.Figure` with its own ``FigureCanvasAgg``,
 so importing or calling czo never changes the user's backend.
 
-Maps follow ``docs/conventions.md``: colours live on the source and are pulled back to the
-target through ``p2p_target_to_source`` (length ``target.n_vertices``), i.e.
-``colors_target = colors_source[p2p_target_to_source]``.  A good map therefore paints each
-target region with the colour of the source region it corresponds to.
+Maps follow ``docs/conventions.md``: a map ``p2p_domain_to_codomain`` (length
+``domain.n_vertices``) is drawn by colouring its codomain and pulling the colours back to the
+domain through the map, ``colors_domain = colors_codomain[p2p_domain_to_codomain]``.  A good
+map therefore paints each region of the domain with the colour of the region of the codomain
+it goes to.
 
 The camera is shared by all panels of a picture.  By default it is chosen from the first
 mesh: its principal axes are rotated so that the largest is horizontal, the second points
@@ -131,21 +132,21 @@ def _mesh_label(mesh: Mesh, role: str) -> str:
 
 
 def _check_p2p(
-    p2p_target_to_source: np.ndarray, source: Mesh, target: Mesh, arg: str
+    p2p_domain_to_codomain: np.ndarray, domain: Mesh, codomain: Mesh, arg: str
 ) -> np.ndarray:
-    """Validate a map ``target -> source`` and return it as int64 ``(target.n_vertices,)``."""
-    p2p = np.asarray(p2p_target_to_source)
-    what = f"{arg} ({_mesh_label(target, 'target')} -> {_mesh_label(source, 'source')})"
-    if p2p.ndim != 1 or p2p.shape[0] != target.n_vertices:
+    """Validate a map ``domain -> codomain``; return it as int64 ``(domain.n_vertices,)``."""
+    p2p = np.asarray(p2p_domain_to_codomain)
+    what = f"{arg} ({_mesh_label(domain, 'domain')} -> {_mesh_label(codomain, 'codomain')})"
+    if p2p.ndim != 1 or p2p.shape[0] != domain.n_vertices:
         raise ValueError(
-            f"{what} must have shape ({target.n_vertices},) = (target.n_vertices,), got {p2p.shape}"
+            f"{what} must have shape ({domain.n_vertices},) = (domain.n_vertices,), got {p2p.shape}"
         )
     if not np.issubdtype(p2p.dtype, np.integer):
         raise ValueError(f"{what} must hold integer vertex indices, got dtype {p2p.dtype}")
     lo, hi = int(p2p.min()), int(p2p.max())
-    if lo < 0 or hi >= source.n_vertices:
+    if lo < 0 or hi >= codomain.n_vertices:
         raise ValueError(
-            f"{what} indices out of range [0, {source.n_vertices - 1}] of the source "
+            f"{what} indices out of range [0, {codomain.n_vertices - 1}] of the codomain "
             f"(min {lo}, max {hi})"
         )
     return p2p.astype(np.int64, copy=False)
@@ -160,27 +161,28 @@ def _texture_colors(mesh: Mesh, texture: str) -> np.ndarray:
 
 
 def transfer_colors(
-    source: Mesh,
-    target: Mesh,
-    p2p_target_to_source: np.ndarray,
+    domain: Mesh,
+    codomain: Mesh,
+    p2p_domain_to_codomain: np.ndarray,
     *,
     texture: str = "color",
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Colour the source and pull the colours back to the target through the map.
+    """Colour the codomain and pull the colours back to the domain through the map.
 
     Parameters
     ----------
-    source : Mesh with ``n_s`` vertices, the one that is coloured.
-    target : Mesh with ``n_t`` vertices.
-    p2p_target_to_source : int ndarray, shape (n_t,)
-        Vertex ``q`` of the target goes to vertex ``p2p_target_to_source[q]`` of the source.
+    domain : Mesh with ``n_d`` vertices, where the map starts.
+    codomain : Mesh with ``n_c`` vertices, the one that is coloured.
+    p2p_domain_to_codomain : int ndarray, shape (n_d,)
+        Vertex ``p`` of the domain goes to vertex ``p2p_domain_to_codomain[p]`` of the
+        codomain.
     texture : ``"color"`` (:func:`vertex_colors`) or ``"checker"`` (:func:`checker_colors`).
 
     Returns
     -------
-    colors_source : ndarray, shape (n_s, 3)
-    colors_target : ndarray, shape (n_t, 3)
-        ``colors_source[p2p_target_to_source]``.
+    colors_domain : ndarray, shape (n_d, 3)
+        ``colors_codomain[p2p_domain_to_codomain]``.
+    colors_codomain : ndarray, shape (n_c, 3)
 
     Raises
     ------
@@ -188,9 +190,9 @@ def transfer_colors(
         For a map of the wrong length or with indices out of range (the message names both
         meshes), or an unknown ``texture``.
     """
-    p2p = _check_p2p(p2p_target_to_source, source, target, "p2p_target_to_source")
-    colors_source = _texture_colors(source, texture)
-    return colors_source, colors_source[p2p]
+    p2p = _check_p2p(p2p_domain_to_codomain, domain, codomain, "p2p_domain_to_codomain")
+    colors_codomain = _texture_colors(codomain, texture)
+    return colors_codomain[p2p], colors_codomain
 
 
 def _view_basis(elev: float, azim: float) -> np.ndarray:
@@ -342,26 +344,31 @@ def render_meshes(
 
 
 def render_color_transfer(
-    source: Mesh,
-    target: Mesh,
-    p2p_target_to_source: np.ndarray,
+    domain: Mesh,
+    codomain: Mesh,
+    p2p_domain_to_codomain: np.ndarray,
     path: str | os.PathLike,
     *,
-    titles: Sequence[str] = ("source", "target"),
+    titles: Sequence[str] | None = None,
     texture: str = "color",
     view: tuple[float, float] | None = None,
     size_px: tuple[int, int] | None = None,
 ) -> Path:
-    """Picture of a map as colour transfer: the coloured source beside the pulled-back target.
+    """Picture of the map ``domain -> codomain`` as colour transfer.
+
+    The domain (left) is painted with the colours of the codomain (right) pulled back
+    through the map: each vertex of the domain takes the colour of its image.
 
     Parameters
     ----------
-    source : Mesh with ``n_s`` vertices, coloured by ``texture``.
-    target : Mesh with ``n_t`` vertices, coloured by ``colors_source[p2p_target_to_source]``.
-    p2p_target_to_source : int ndarray, shape (n_t,)
-        Vertex ``q`` of the target goes to vertex ``p2p_target_to_source[q]`` of the source.
+    domain : Mesh with ``n_d`` vertices, coloured by ``colors_codomain[p2p_domain_to_codomain]``.
+    codomain : Mesh with ``n_c`` vertices, coloured by ``texture``.
+    p2p_domain_to_codomain : int ndarray, shape (n_d,)
+        Vertex ``p`` of the domain goes to vertex ``p2p_domain_to_codomain[p]`` of the
+        codomain.
     path : output PNG file.
-    titles : the two panel titles.
+    titles : the two panel titles (domain first); default
+        ``"{domain} -> {codomain}"`` and ``"{codomain} (colours)"``.
     texture : ``"color"`` (smooth colours) or ``"checker"`` (checkerboard over them).
     view, size_px : as in :func:`render_meshes`.
 
@@ -375,12 +382,15 @@ def render_color_transfer(
         For a map of the wrong length or with indices out of range; the message names both
         meshes.
     """
-    colors_source, colors_target = transfer_colors(
-        source, target, p2p_target_to_source, texture=texture
+    colors_domain, colors_codomain = transfer_colors(
+        domain, codomain, p2p_domain_to_codomain, texture=texture
     )
+    if titles is None:
+        d, c = domain.name or "domain", codomain.name or "codomain"
+        titles = (f"{d} -> {c}", f"{c} (colours)")
     return render_meshes(
-        [source, target],
-        [colors_source, colors_target],
+        [domain, codomain],
+        [colors_domain, colors_codomain],
         path,
         titles,
         view=view,
@@ -389,9 +399,9 @@ def render_color_transfer(
 
 
 def render_map_grid(
-    source: Mesh,
-    targets: Sequence[Mesh],
-    p2p_targets_to_source: Sequence[np.ndarray],
+    codomain: Mesh,
+    domains: Sequence[Mesh],
+    p2p_domains_to_codomain: Sequence[np.ndarray],
     path: str | os.PathLike,
     titles: Sequence[str] | None = None,
     *,
@@ -400,44 +410,44 @@ def render_map_grid(
     view: tuple[float, float] | None = None,
     size_px: tuple[int, int] | None = None,
 ) -> Path:
-    """Grid picture of maps from many targets to one source (e.g. a collection).
+    """Grid picture of maps from many shapes (domains) to one (the codomain).
 
-    The source comes first, coloured by ``texture``; each target ``j`` is coloured by
-    ``colors_source[p2p_targets_to_source[j]]``.
+    The codomain comes first, coloured by ``texture``; domain ``d`` is coloured by
+    ``colors_codomain[p2p_domains_to_codomain[d]]``.
 
     Parameters
     ----------
-    source : Mesh with ``n_s`` vertices.
-    targets : sequence of Mesh, the ``j``-th with ``n_j`` vertices.
-    p2p_targets_to_source : sequence of int ndarray, the ``j``-th of shape (n_j,)
-        Vertex ``q`` of target ``j`` goes to vertex ``p2p_targets_to_source[j][q]`` of the
-        source.
+    codomain : Mesh with ``n_c`` vertices.
+    domains : sequence of Mesh, the ``d``-th with ``n_d`` vertices.
+    p2p_domains_to_codomain : sequence of int ndarray, the ``d``-th of shape (n_d,)
+        Vertex ``p`` of domain ``d`` goes to vertex ``p2p_domains_to_codomain[d][p]`` of
+        the codomain.
     path : output PNG file.
-    titles : ``1 + len(targets)`` titles (source first); default the mesh names.
+    titles : ``1 + len(domains)`` titles (codomain first); default the mesh names.
     texture : ``"color"`` or ``"checker"``, as in :func:`transfer_colors`.
-    ncols : panels per row; default about ``sqrt(1 + len(targets))``, at most 6.
+    ncols : panels per row; default about ``sqrt(1 + len(domains))``, at most 6.
     view, size_px : as in :func:`render_meshes`.
 
     Returns
     -------
     Path of the written PNG.
     """
-    targets = list(targets)
-    if len(p2p_targets_to_source) != len(targets):
-        raise ValueError(f"got {len(p2p_targets_to_source)} maps for {len(targets)} targets")
-    colors_source = _texture_colors(source, texture)
-    colors_targets = [
-        colors_source[_check_p2p(p2p, source, target, f"p2p_targets_to_source[{j}]")]
-        for j, (target, p2p) in enumerate(zip(targets, p2p_targets_to_source, strict=True))
+    domains = list(domains)
+    if len(p2p_domains_to_codomain) != len(domains):
+        raise ValueError(f"got {len(p2p_domains_to_codomain)} maps for {len(domains)} domains")
+    colors_codomain = _texture_colors(codomain, texture)
+    colors_domains = [
+        colors_codomain[_check_p2p(p2p, domain, codomain, f"p2p_domains_to_codomain[{d}]")]
+        for d, (domain, p2p) in enumerate(zip(domains, p2p_domains_to_codomain, strict=True))
     ]
     if titles is None:
-        titles = [f"{source.name or 'source'} (source)"]
-        titles += [t.name or f"target {j}" for j, t in enumerate(targets)]
-    n = 1 + len(targets)
+        titles = [f"{codomain.name or 'codomain'} (colours)"]
+        titles += [m.name or f"domain {d}" for d, m in enumerate(domains)]
+    n = 1 + len(domains)
     ncols = ncols or min(6, math.ceil(math.sqrt(n)))
     return render_meshes(
-        [source, *targets],
-        [colors_source, *colors_targets],
+        [codomain, *domains],
+        [colors_codomain, *colors_domains],
         path,
         titles,
         view=view,
