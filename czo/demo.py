@@ -28,14 +28,14 @@ import numpy as np
 from czo.cli.common import progress_bar
 from czo.datasets.described import load_dataset
 from czo.datasets.synthetic import SyntheticCollection, make_collection, write_collection
-from czo.evaluation.metrics import geodesic_error
-from czo.evaluation.summary import CachedMaps, network_quality
-from czo.geometry.geodesic import GeodesicSolver
+from czo.evaluation.evaluate import GroundTruth, evaluate
+from czo.evaluation.summary import network_consistency
 from czo.geometry.shape import prepare_shapes
 from czo.io.folders import find_meshes, load_meshes, read_map_folder
 from czo.io.mapfiles import write_p2p
 from czo.io.results import ResultMeta, save_result
 from czo.maps.network import MapNetwork
+from czo.maps.result import InputMaps, MapResult
 from czo.methods import refine
 from czo.sync.zoomout import dimension_schedule
 from czo.viz.plot import render_meshes, vertex_colors
@@ -118,29 +118,28 @@ def run_demo(
         meshes, SCHEDULE[1], n_samples=N_SAMPLES, progress=progress_bar("bases", n_shapes, quiet)
     )
     print(f"network: {len(network.edges)} directed edges, {len(bad)} of them badly wrong")
-    outputs = {"initial maps": lambda i, j: network.maps[(i, j)]}
-    results = {}
+    outputs: dict[str, MapResult] = {"initial maps": InputMaps.from_network(network)}
     for label, method in (("ZoomOut", "zoomout"), ("CZO-iso", "czo-iso")):
         t0 = time.perf_counter()
         bar = progress_bar(method, len(dimension_schedule(*SCHEDULE)), quiet)
-        results[method] = refine(method, shapes, network, SCHEDULE, progress=bar)
+        outputs[label] = refine(method, shapes, network, SCHEDULE, progress=bar)
         print(f"{label}: {time.perf_counter() - t0:.1f} s")
-        outputs[label] = CachedMaps(results[method])
 
     ds = load_dataset(data)
-    solvers = {j: GeodesicSolver(meshes[j], cache_bytes=64 * 2**20) for j in range(n_shapes)}
+    # Every ground-truth point on every edge; bijectivity on every vertex.
+    evals = evaluate(
+        outputs, meshes, network.edges, GroundTruth.from_dataset(ds, names), bijectivity=False
+    )
+    quality = network_consistency(outputs, meshes, network.edges, max_vertices=None)
     table: dict[str, dict[str, float]] = {}
     per_edge: dict[str, dict[tuple[int, int], float]] = {}
-    for label, p2p in outputs.items():
-        errs = {}
-        for i, j in network.edges:
-            ids_i, ids_j = ds.gt_correspondence(names[i], names[j])
-            errs[(i, j)] = geodesic_error(meshes[j], p2p(i, j), ids_i, ids_j, solvers[j]).mean()
+    for label, ev in evals.items():
+        errs = {e: err.mean() for e, err in ev.errors}
         per_edge[label] = errs
         table[label] = {
-            "error": float(np.mean(list(errs.values()))),
+            "error": float(np.mean([errs[e] for e in network.edges])),
             "bad": float(np.mean([errs[e] for e in bad])),
-            "bijectivity": network_quality(meshes, network.edges, p2p)["bijectivity"],
+            "bijectivity": quality[label]["bijectivity"],
         }
 
     meta = ResultMeta.from_meshes(
@@ -156,23 +155,21 @@ def run_demo(
             "samples": N_SAMPLES,
             "laplacian": "cotan",
             "init": "maps",
+            "maps": str((data / "init_maps").resolve()),
+            "map_base": 0,
         },
     )
-    result_path = save_result(results["czo-iso"], out / "result.npz", meta)
+    result_path = save_result(outputs["CZO-iso"], out / "result.npz", meta)
 
-    # The bad edge CZO-iso repairs most: its source coloured through each map.
+    # The bad edge i -> j CZO-iso repairs most: j coloured, i painted through each map.
     i, j = max(bad, key=lambda e: per_edge["initial maps"][e] - per_edge["CZO-iso"][e])
     colors_j = vertex_colors(meshes[j])
+    shown = ("initial maps", "ZoomOut", "CZO-iso")
     png = render_meshes(
-        [meshes[j]] + [meshes[i]] * 3,
-        [colors_j] + [colors_j[outputs[k](i, j)] for k in ("initial maps", "ZoomOut", "CZO-iso")],
+        [meshes[i]] * 3 + [meshes[j]],
+        [colors_j[outputs[k].p2p(i, j)] for k in shown] + [colors_j],
         out / "demo.png",
-        titles=[
-            f"{names[j]} (colours)",
-            f"{names[i]}: initial map",
-            f"{names[i]}: ZoomOut",
-            f"{names[i]}: CZO-iso",
-        ],
+        titles=[f"{names[i]} -> {names[j]}: {k}" for k in shown] + [f"{names[j]} (colours)"],
     )
 
     print("")

@@ -29,8 +29,9 @@ ignore the schedule, ZoomOut, ICP and FN have no randomness).  Any other paramet
 the estimator's constructor if it takes it (e.g. ``n_iter`` for ``"icp"``, ``k`` for
 ``"fn"``), else :class:`TypeError`.
 
-Every estimator has ``fit(shapes, network)`` returning a result with ``.p2p(i, j)`` (dense
-int ``(n_i,)`` map ``S_i -> S_j``), ``.seconds`` (``{stage: seconds}``) and ``.params``.
+Every estimator has ``fit(shapes, network)`` returning a :class:`czo.maps.result.MapResult`:
+``.p2p(i, j)`` (dense int ``(n_i,)`` map ``S_i -> S_j``), ``.seconds`` (``{stage: seconds}``),
+``.params`` and the arrays of its result file.
 """
 
 from __future__ import annotations
@@ -43,7 +44,6 @@ from typing import Any, Protocol
 
 from czo.baselines import (
     ICSM,
-    EdgeMapsResult,
     FNZoomOut,
     FunctionalMapNetwork,
     ICSMZoomOut,
@@ -52,7 +52,8 @@ from czo.baselines import (
 )
 from czo.geometry.shape import Shape
 from czo.maps.network import MapNetwork
-from czo.sync.consistent import ConsistentZoomOut, CZOResult
+from czo.maps.result import MapResult
+from czo.sync.consistent import ConsistentZoomOut
 
 __all__ = [
     "COMMON_PARAMS",
@@ -70,7 +71,7 @@ COMMON_PARAMS = frozenset({"k_init", "k_final", "step", "executor", "seed"})
 class Method(Protocol):
     """What :func:`make_method` returns."""
 
-    def fit(self, shapes: Sequence[Shape], network: MapNetwork) -> Any: ...
+    def fit(self, shapes: Sequence[Shape], network: MapNetwork) -> MapResult: ...
 
     def get_params(self) -> dict: ...
 
@@ -192,11 +193,12 @@ def refine(
     *,
     executor: Executor | None = None,
     progress: Callable[[Iterable], Iterable] | None = None,
-) -> CZOResult | EdgeMapsResult:
+) -> MapResult:
     """Refine ``network`` with one of :data:`SYNC_METHODS` on ``(k_init, k_final, step)``.
 
     ``progress`` wraps the iteration over dimensions (e.g. a tqdm bar) where the method has
-    one.  Returns a :class:`CZOResult` (CZO variants) or an :class:`EdgeMapsResult` (ZoomOut).
+    one.  Returns a :class:`~czo.sync.result.CZOResult` (CZO variants) or an
+    :class:`~czo.maps.result.EdgeMapsResult` (ZoomOut).
     """
     if method not in SYNC_METHODS:
         raise ValueError(f"unknown method {method!r}; use one of {', '.join(SYNC_METHODS)}")

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from czo.datasets.synthetic import make_collection, write_collection
-from czo.evaluation.benchmark import BenchmarkConfig, run_benchmark, write_report
+from czo.evaluation.benchmark import BenchmarkConfig, run_benchmark
+from czo.evaluation.report import write_report
 from czo.io.mapfiles import write_p2p
 
 pytestmark = pytest.mark.slow  # end to end: benchmark runs on a dataset folder
@@ -97,7 +98,7 @@ def test_vertex_subset_estimates_bijectivity_and_cycles(dataset):
 
 
 def test_exact_landmark_errors_in_processes_equal_serial():
-    from czo.evaluation.benchmark import _target_errors, _target_errors_all
+    from czo.evaluation.evaluate import _all_target_errors, _target_errors
 
     coll = make_collection(3, 600, seed=4)
     rng = np.random.default_rng(1)
@@ -108,10 +109,139 @@ def test_exact_landmark_errors_in_processes_equal_serial():
         targets.append(mesh)
         batches.append(jobs)
     # One process per core over the targets (the exact solver holds the GIL).
-    pooled = _target_errors_all(targets, batches, exact=True)
+    lines = []
+    pooled = _all_target_errors(targets, batches, True, lines.append)
+    assert lines[-1] == "ground truth: 3/3 target shapes"
     serial = [_target_errors(t, b, True) for t, b in zip(targets, batches, strict=True)]
     for got, want in zip(pooled, serial, strict=True):
         for (e, es), (e0, es0) in zip(got, want, strict=True):
             assert es is None and es0 is None
             assert e.shape == (8,) and (e > 0).any()
             np.testing.assert_array_equal(e, e0)
+
+
+class _Broken:
+    """A method whose fit fails, as a run out of memory would."""
+
+    def __init__(self, *, k_init=20, k_final=100, step=5, seed=0, executor=None):
+        pass
+
+    def get_params(self):
+        return {}
+
+    def fit(self, shapes, network):
+        raise MemoryError("out of memory in the test")
+
+
+def test_a_failing_method_keeps_what_the_others_measured(dataset, tmp_path, monkeypatch):
+    from czo.cli import main
+    from czo.methods import METHODS, MethodSpec
+
+    monkeypatch.setitem(METHODS, "broken", MethodSpec(_Broken))
+    out = tmp_path / "out"
+    lines = []
+    monkeypatch.setattr("builtins.print", lambda *a, **k: lines.append(" ".join(map(str, a))))
+    code = main(
+        ["bench", str(dataset), "--init", "noisy", "--methods", "broken,zoomout", "--k",
+         "10:20:10", "--samples", "300", "--gt-points", "50", "--out", str(out)]
+    )  # fmt: skip
+    assert code == 1
+    data = json.loads((out / "results.json").read_text())
+    (coll,) = data["collections"].values()
+    assert set(coll["methods"]) == {"initial", "zoomout"}
+    assert coll["failed"] == {"broken": "MemoryError: out of memory in the test"}
+    assert "broken failed" in (out / "results.md").read_text()
+    # Progress as plain lines (no terminal here): the bases step and the evaluation.
+    assert any(": bases: 5/5" in ln for ln in lines) and any("ground truth:" in ln for ln in lines)
+
+
+def test_per_pair_values_and_maps_saved_as_result_files(dataset, tmp_path):
+    from czo.cli import main
+    from czo.io.results import read_result
+
+    out = tmp_path / "out"
+    code = main(
+        ["bench", str(dataset), "--init", "noisy", "--methods", "czo-iso", "--k", "10:20:10",
+         "--samples", "300", "--gt-points", "50", "--save-maps", "--out", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    data = json.loads((out / "results.json").read_text())
+    ((name, coll),) = data["collections"].items()
+    rows = coll["pairs"]["czo-iso"]
+    assert len(rows) == coll["n_pairs"] == 10
+    errors = [r["error"] for r in rows]
+    assert all(e > 0 for e in errors) and all(r["bijectivity"] > 0 for r in rows)
+    # 50 points on every pair: the pooled error is the mean of the per-pair means.
+    assert np.mean(errors) == pytest.approx(coll["methods"]["czo-iso"]["error"], rel=1e-12)
+    result, meta = read_result(out / "maps" / name / "czo-iso.npz")
+    initial, _ = read_result(meta.info["initial"])
+    a, b = rows[0]["pair"]
+    i, j = meta.names.index(a), meta.names.index(b)
+    assert result.p2p(i, j).shape == (meta.n_vertices[i],)
+    assert initial.kind == "input_maps" and (i, j) in initial.maps
+    curves = tmp_path / "curves.png"
+    assert main(["show", str(out / "maps" / name / "czo-iso.npz"), "--curves", "--gt",
+                 str(dataset), "--png", str(curves)]) == 0  # fmt: skip
+    assert main(["export", str(out / "maps" / name / "czo-iso.npz"), a, b, "--out",
+                 str(tmp_path / "ab.map")]) == 0  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--gt-points", "-1"], "--gt-points must be >= 0"),
+        (["--eval-vertices", "-5"], "--eval-vertices must be >= 0"),
+        (["--out", "FILE"], "is a file"),
+        (["--k", "20:10:5"], "--k must be"),
+    ],
+)
+def test_bad_options_fail_before_any_work(dataset, tmp_path, capsys, monkeypatch, args, message):
+    from czo.cli import main
+
+    def no_work(*a, **k):
+        raise AssertionError("the benchmark started")
+
+    monkeypatch.setattr("czo.cli.bench.run_benchmark", no_work)
+    (tmp_path / "FILE").write_text("")
+    argv = ["bench", str(dataset), "--init", "noisy", "--out", str(tmp_path / "o")]
+    argv += [str(tmp_path / "FILE") if a == "FILE" else a for a in args]
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("czo: error: ") and message in err[0]
+
+
+def test_shapes_without_maps_are_left_out_and_unjoined_pairs_refused(dataset, tmp_path):
+    import shutil
+
+    from czo.errors import DatasetError
+
+    root = tmp_path / "ds"
+    shutil.copytree(dataset, root)
+    # Shape 4 loses every map: it joins no test pair and is left out.
+    names = sorted(p.stem for p in (root / "meshes").iterdir())
+    for f in (root / "init").iterdir():
+        if names[4] in f.stem:
+            f.unlink()
+    lines = []
+    config = BenchmarkConfig(init="noisy", methods=["czo-iso"], k_init=10, k_final=20,
+                             step=10, n_samples=300, max_gt_points=50, n_cycles=5)  # fmt: skip
+    report = run_benchmark(root, config, progress=lines.append)
+    (coll,) = report["collections"].values()
+    assert coll["n_shapes"] == 4
+    assert any(f"left out: {names[4]}" in ln for ln in lines)
+    # A test pair that no chain of maps joins cannot be evaluated: a clear error.
+    (root / "pairs.txt").write_text(f"{names[0]} {names[4]}\n")
+    text = (root / "dataset.toml").read_text() + '\n[pairs]\nfile = "pairs.txt"\n'
+    (root / "dataset.toml").write_text(text)
+    with pytest.raises(DatasetError, match=f"joins the test pair {names[0]} {names[4]}"):
+        run_benchmark(root, config)
+
+
+def test_suite_module_runs():
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "czo.evaluation.suite", "--help"], capture_output=True, text=True
+    )
+    assert proc.returncode == 0 and "--out" in proc.stdout, proc.stderr

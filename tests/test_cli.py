@@ -7,6 +7,7 @@ out for ``czo add`` and compared with a full re-run on all six.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -165,7 +166,32 @@ def test_show(coll, data, synced, tmp_path):
     proc = run("show", out, "--curves", "--gt", root, "--png", curves)
     assert proc.returncode == 0, proc.stderr
     assert "mean geodesic error" in proc.stdout
-    assert_picture(curves, 0.02)  # axes, grid and one curve
+    assert_picture(curves, 0.02)  # axes, grid and the curves
+    # The initial maps (read back from the --maps folder the result names) beside it.
+    result_err, init_err = (float(x) for x in re.findall(r"(?:error|maps) (\d\.\d+)", proc.stdout))
+    assert "initial maps" in proc.stdout and init_err > 1.3 * result_err
+
+
+def test_show_gt_draws_the_true_map_beside_the_result(coll, data, synced, tmp_path, monkeypatch):
+    from czo.datasets.described import load_dataset
+    from czo.viz import plot
+
+    _, out = synced
+    root = data[0]
+    a, b = coll.names[0], coll.names[2]
+    seen = {}
+
+    def spy(meshes, colors, path, titles=None, **kwargs):
+        seen.update(meshes=meshes, colors=colors, titles=titles)
+        return Path(path)
+
+    monkeypatch.setattr(plot, "render_meshes", spy)
+    assert main(["show", str(out), a, b, "--gt", str(root), "--png", str(tmp_path / "g.png")]) == 0
+    assert [m.name for m in seen["meshes"]] == [a, a, b]
+    assert seen["titles"][1] == f"{a} -> {b} (ground truth)"
+    ids_a, ids_b = load_dataset(root).gt_correspondence(a, b)
+    # Each ground-truth point of A takes the colour of its partner on B.
+    np.testing.assert_array_equal(seen["colors"][1][ids_a], seen["colors"][2][ids_b])
 
 
 def test_show_draws_the_map_a_to_b_that_export_writes(coll, synced, tmp_path, monkeypatch):

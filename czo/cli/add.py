@@ -18,8 +18,8 @@ from czo.io.folders import map_file_readings, map_files
 from czo.io.mapfiles import read_p2p
 from czo.io.meshes import load_mesh
 from czo.io.results import ResultMeta, read_result, save_result
-from czo.sync.consistent import CZOResult
 from czo.sync.extend import extend_result
+from czo.sync.result import CZOResult
 
 
 def _add_maps(
@@ -87,7 +87,7 @@ def cmd_add(args: argparse.Namespace) -> int:
     out = Path(args.out or args.result)
     check_out(out)
     result, meta = read_result(args.result)
-    if not isinstance(result, CZOResult):
+    if meta.kind != CZOResult.kind:
         raise CLIError(
             f"{args.result}: add needs a czo or czo-iso result (embeddings); this one holds "
             f"per-edge maps ({meta.method})"

@@ -6,8 +6,10 @@ import argparse
 from collections.abc import Callable
 from pathlib import Path
 
-from czo.evaluation.benchmark import BenchmarkConfig, format_table, run_benchmark, write_report
-from czo.methods import METHODS, make_method
+from czo.cli.common import CLIError, check_out_folder, parse_schedule
+from czo.evaluation.benchmark import BenchmarkConfig, run_benchmark
+from czo.evaluation.report import format_table, write_report
+from czo.methods import METHODS
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -66,14 +68,30 @@ def add_bench_arguments(p) -> None:
         help="vertices per shape (seeded subset) for bijectivity and cycles (default 0: all)",
     )
     p.add_argument("--out", required=True, help="folder for results.json, results.md, curves")
+    p.add_argument(
+        "--save-maps",
+        action="store_true",
+        help="also write each method's maps as result files OUT/maps/COLLECTION/METHOD.npz "
+        "(for czo show and czo export; CZO results hold every shape's embedding)",
+    )
 
 
 def bench_from_args(args, say: Callable[[str], None]) -> Path:
-    """Run ``czo bench`` from parsed arguments; return the output folder."""
-    try:
-        k_init, k_final, step = (int(x) for x in args.k.split(":"))
-    except ValueError:
-        raise ValueError(f"--k must be k_init:k_final:step, got {args.k!r}") from None
+    """Run ``czo bench`` from parsed arguments; return the output folder.
+
+    Every option is checked before any work; ``results.json`` and ``results.md`` are
+    rewritten after each collection, so a later failure keeps what was measured.
+    """
+    k_init, k_final, step = parse_schedule(args.k)
+    for name, value, least in (
+        ("--gt-points", args.gt_points, 0),
+        ("--eval-vertices", args.eval_vertices, 0),
+        ("--samples", args.samples, 1),
+    ):
+        if value < least:
+            raise CLIError(f"{name} must be >= {least}, got {value}")
+    out = Path(args.out)
+    check_out_folder(out)
     config = BenchmarkConfig(
         init=args.init,
         methods=parse_methods(args.methods),
@@ -85,9 +103,20 @@ def bench_from_args(args, say: Callable[[str], None]) -> Path:
         max_gt_points=args.gt_points or None,
         max_eval_vertices=args.eval_vertices or None,
     )
-    for m in config.methods:  # fail on a typo before any work
-        make_method(m)
-    report = run_benchmark(args.dataset, config, progress=say)
-    write_report(report, args.out)
+    report = run_benchmark(
+        args.dataset,
+        config,
+        progress=say,
+        checkpoint=lambda rep: write_report(rep, out),
+        maps_dir=out / "maps" if args.save_maps else None,
+    )
+    write_report(report, out)
     say(format_table(report))
-    return Path(args.out)
+    failed = [
+        f"{m} on {c} ({msg})"
+        for c, data in report["collections"].items()
+        for m, msg in data["failed"].items()
+    ]
+    if failed:
+        raise CLIError(f"{len(failed)} method run(s) failed: " + "; ".join(failed))
+    return out

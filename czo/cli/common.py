@@ -11,15 +11,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from czo.baselines import EdgeMapsResult
 from czo.errors import CZOError, NetworkError
 from czo.geometry.mesh import Mesh, mesh_hash
 from czo.io.atomic import unwritable_reason
 from czo.io.folders import find_meshes, unique_stems
 from czo.io.meshes import MESH_SUFFIXES, load_mesh
 from czo.io.results import FORMAT_NAME, ResultMeta, file_sha256
+from czo.maps.result import MapResult
 from czo.maps.topology import complete_graph, edges_from_list, knn_graph
-from czo.sync.consistent import CZOResult
 
 
 class CLIError(CZOError):
@@ -149,7 +148,7 @@ def shape_position(names: Sequence[str], name: str) -> int:
     return list(names).index(name)
 
 
-def map_of(result: CZOResult | EdgeMapsResult, i: int, j: int) -> np.ndarray:
+def map_of(result: MapResult, i: int, j: int) -> np.ndarray:
     try:
         return result.p2p(i, j)
     except KeyError:

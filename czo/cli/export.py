@@ -68,8 +68,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "maps to. Without --out the text goes to stdout.",
     )
     p.add_argument("result", metavar="RESULT", help="result file written by czo sync")
-    p.add_argument("a", metavar="A", nargs="?", help="source shape name")
-    p.add_argument("b", metavar="B", nargs="?", help="target shape name")
+    p.add_argument(
+        "a", metavar="A", nargs="?", help="domain of the map A -> B (one line per vertex of A)"
+    )
+    p.add_argument("b", metavar="B", nargs="?", help="codomain of the map A -> B")
     p.add_argument("--all", action="store_true", help="every ordered pair, as DIR/{A}_{B}.map")
     p.add_argument("--format", choices=("txt", "npy"), help="txt (default) or npy")
     p.add_argument("--base", type=int, choices=(0, 1), default=0, help="index base written (0)")

@@ -1,21 +1,23 @@
-"""``czo show``: a colour-transfer picture of the map ``A -> B``, or error curves against a
-dataset's ground truth."""
+"""``czo show``: a colour-transfer picture of the map ``A -> B`` (beside the ground-truth map
+with ``--gt``), or error curves of the result and its initial maps against a dataset's
+ground truth (``--curves``)."""
 
 from __future__ import annotations
 
 import argparse
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from czo.cli.common import CLIError, load_result_mesh, map_of, shape_position
 from czo.datasets.described import load_dataset
-from czo.evaluation.metrics import cumulative_curve, geodesic_error
-from czo.geometry.geodesic import GeodesicSolver
-from czo.geometry.mesh import mesh_hash
-from czo.io.results import ResultMeta, read_result
-
-_GEODESIC_CACHE = 256 * 2**20  # bytes of distance fields kept per target in show --curves
+from czo.evaluation.evaluate import GroundTruth, evaluate, ground_truth_map
+from czo.evaluation.metrics import cumulative_curve
+from czo.geometry.mesh import Mesh, mesh_hash
+from czo.io.folders import read_map_folder
+from czo.io.results import ResultMeta, load_result, read_result
+from czo.maps.result import InputMaps, MapResult
 
 
 def cmd_show(args: argparse.Namespace) -> int:
@@ -27,7 +29,7 @@ def cmd_show(args: argparse.Namespace) -> int:
         return _show_curves(result, meta, args.gt, png)
     if args.a is None or args.b is None:
         raise CLIError("show needs two shape names A B (or --curves --gt DATASET_DIR)")
-    from czo.viz.plot import render_color_transfer
+    from czo.viz.plot import render_meshes, transfer_colors
 
     i, j = shape_position(meta.names, args.a), shape_position(meta.names, args.b)
     domain = load_result_mesh(meta, i, args.mesh_dir)
@@ -36,31 +38,75 @@ def cmd_show(args: argparse.Namespace) -> int:
     # vertex of A takes the colour of its image on B.
     p2p_ab = map_of(result, i, j)
     label = meta.method or "result"
-    render_color_transfer(
-        domain,
-        codomain,
-        p2p_ab,
-        png,
-        titles=(f"{args.a} -> {args.b} ({label})", f"{args.b} (colours)"),
-        texture=args.texture,
-    )
+    colors_a, colors_b = transfer_colors(domain, codomain, p2p_ab, texture=args.texture)
+    meshes, colors = [domain, codomain], [colors_a, colors_b]
+    titles = [f"{args.a} -> {args.b} ({label})", f"{args.b} (colours)"]
+    if args.gt is not None:
+        ds = load_dataset(args.gt)
+        _check_dataset_meshes(ds, meta, [args.a, args.b])
+        ids_a, ids_b = ds.gt_correspondence(args.a, args.b)
+        p2p_true = ground_truth_map(domain, ids_a, ids_b)
+        meshes.insert(1, domain)
+        colors.insert(1, transfer_colors(domain, codomain, p2p_true, texture=args.texture)[0])
+        titles.insert(1, f"{args.a} -> {args.b} (ground truth)")
+    render_meshes(meshes, colors, png, titles)
     print(
         f"wrote {png}: the map {args.a} -> {args.b}, {args.a} painted with the colours of "
         f"its images on {args.b} ({args.texture})"
+        + (", beside the ground-truth map" if args.gt is not None else "")
     )
     return 0
 
 
-def _show_curves(result, meta: ResultMeta, gt_dir: str, png: Path) -> int:
+def _check_dataset_meshes(ds, meta: ResultMeta, names: list[str]) -> dict[str, Mesh]:
+    """The dataset's meshes of ``names``, which must be the result's (same hashes)."""
+    index = {n: t for t, n in enumerate(meta.names)}
+    meshes = {}
+    for n in names:
+        if n not in ds.shape_names:
+            raise CLIError(f"{ds.root}: dataset has no shape {n!r} of the result")
+        mesh = ds.load_mesh(n)
+        if mesh_hash(mesh.vertices, mesh.faces) != meta.mesh_hashes[index[n]]:
+            raise CLIError(f"{ds.mesh_path(n)}: mesh of shape {n!r} differs from the result's")
+        meshes[n] = mesh
+    return meshes
+
+
+def _initial_maps(meta: ResultMeta, meshes: list[Mesh]) -> MapResult | None:
+    """The initial maps the result was refined from, where it says where they are.
+
+    ``czo bench --save-maps`` names its ``initial.npz``; ``czo sync --maps`` its map folder,
+    read against ``meshes`` (the result's shapes, in its order).
+    """
+    info = meta.info
+    try:
+        if info.get("initial"):
+            return load_result(info["initial"])
+        if info.get("init") == "maps" and info.get("maps"):
+            maps = read_map_folder(info["maps"], meshes, info["map_base"])
+            nv = tuple(int(n) for n in meta.n_vertices)
+            return InputMaps(list(meta.names), maps, n_vertices=nv)
+    except (OSError, ValueError) as exc:
+        warnings.warn(f"initial maps not read, curve of the result only: {exc}", stacklevel=1)
+        return None
+    warnings.warn(
+        f"the result does not say where its initial maps are (init {info.get('init')!r}): "
+        "curve of the result only",
+        stacklevel=1,
+    )
+    return None
+
+
+def _show_curves(result: MapResult, meta: ResultMeta, gt_dir: str, png: Path) -> int:
     from czo.viz.plot import plot_error_curves
 
     ds = load_dataset(gt_dir)
     if ds.gt_kind is None:
         raise CLIError(f"{gt_dir}: the dataset has no [ground_truth]")
-    index = {n: t for t, n in enumerate(meta.names)}
     missing = [n for n in meta.names if n not in ds.shape_names]
     if missing:
         raise CLIError(f"{gt_dir}: dataset has no shape {missing[0]!r} of the result")
+    index = {n: t for t, n in enumerate(meta.names)}
     if ds.pairs is not None:
         pairs = [(a, b) for a, b in ds.pairs if a in index and b in index]
     else:
@@ -72,30 +118,33 @@ def _show_curves(result, meta: ResultMeta, gt_dir: str, png: Path) -> int:
         ]
     if not pairs:
         raise CLIError(f"{gt_dir}: no ground-truth pair between shapes of the result")
-    meshes = {}
-    for n in {s for p in pairs for s in p}:
-        mesh = ds.load_mesh(n)
-        if mesh_hash(mesh.vertices, mesh.faces) != meta.mesh_hashes[index[n]]:
-            raise CLIError(f"{ds.mesh_path(n)}: mesh of shape {n!r} differs from the result's")
-        meshes[n] = mesh
-    errors = []
-    # Pairs grouped by target: one solver per target keeps the distance fields from its
-    # ground-truth points, which every pair into that target reuses.
-    for b in sorted({b for _, b in pairs}):
-        solver = GeodesicSolver(meshes[b], cache_bytes=_GEODESIC_CACHE)
-        for a in [a for a, t in pairs if t == b]:
-            ids_a, ids_b = ds.gt_correspondence(a, b)
-            p2p = map_of(result, index[a], index[b])
-            errors.append(geodesic_error(meshes[b], p2p, ids_a, ids_b, solver))
-    err = np.concatenate(errors)
+    by_name = _check_dataset_meshes(ds, meta, meta.names)
+    meshes = [by_name[n] for n in meta.names]
     label = meta.method or "result"
-    plot_error_curves(
-        {label: cumulative_curve(err)},
-        png,
-        title=f"{ds.name}: {len(pairs)} pairs",
-        mean_errors={label: float(err.mean())},
+    results = {label: result}
+    initial = _initial_maps(meta, meshes)
+    if initial is not None:
+        results = {"initial": initial, **results}
+    evals = evaluate(
+        results,
+        meshes,
+        [(index[a], index[b]) for a, b in pairs],
+        GroundTruth.from_dataset(ds, meta.names),
+        bijectivity=False,
     )
-    print(f"mean geodesic error {err.mean():.4f} on {len(pairs)} pairs; wrote {png}")
+    curves, means = {}, {}
+    for name, ev in evals.items():
+        if ev.errors:
+            curves[name] = cumulative_curve(np.concatenate([e for _, e in ev.errors]))
+            means[name] = ev.mean_error
+    if label not in curves:
+        raise CLIError(f"the result holds no map of any of the {len(pairs)} ground-truth pairs")
+    plot_error_curves(curves, png, title=f"{ds.name}: {len(pairs)} pairs", mean_errors=means)
+    text = f"mean geodesic error {means[label]:.4f} on {len(evals[label].errors)} pairs"
+    if "initial" in means:
+        n_init = len(evals["initial"].errors)
+        text += f" (initial maps {means['initial']:.4f} on {n_init} pairs)"
+    print(f"{text}; wrote {png}")
     return 0
 
 
@@ -115,7 +164,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("b", metavar="B", nargs="?", help="codomain of the map A -> B (coloured)")
     p.add_argument("--png", required=True, metavar="FILE", help="output picture")
     p.add_argument("--texture", choices=("color", "checker"), default="color")
-    p.add_argument("--curves", action="store_true", help="error curves (needs --gt)")
-    p.add_argument("--gt", metavar="DATASET_DIR", help="folder with a dataset.toml")
+    p.add_argument(
+        "--curves",
+        action="store_true",
+        help="error curves of the result and of its initial maps (needs --gt)",
+    )
+    p.add_argument(
+        "--gt",
+        metavar="DATASET_DIR",
+        help="folder with a dataset.toml: its ground truth for --curves, or drawn beside A -> B",
+    )
     p.add_argument("--mesh-dir", metavar="DIR", help="look for the meshes here instead")
     p.set_defaults(func=cmd_show)

@@ -18,13 +18,14 @@ from czo.cli.common import (
     parse_topology,
     progress_bar,
 )
-from czo.evaluation.summary import CachedMaps, network_quality
+from czo.evaluation.summary import SUMMARY_VERTICES, network_consistency
 from czo.geometry.shape import prepare_shapes
 from czo.initial_maps.features import DEFAULT_K
 from czo.initial_maps.network import init_network
 from czo.io.folders import find_meshes, load_meshes, read_landmark_folder, read_map_folder
 from czo.io.results import ResultMeta, save_result
 from czo.maps.network import MapNetwork
+from czo.maps.result import InputMaps
 from czo.methods import SYNC_METHODS, refine
 from czo.sync.zoomout import dimension_schedule
 from czo.timing import Stopwatch
@@ -131,8 +132,13 @@ def _sync(
     save_result(result, out, meta)
     watch.lap("write")
 
-    before = network_quality(meshes, network.edges, lambda i, j: network.maps[(i, j)])
-    after = network_quality(meshes, network.edges, CachedMaps(result, args.jobs))
+    quality = network_consistency(
+        {"input": InputMaps.from_network(network), "output": result},
+        meshes,
+        network.edges,
+        n_jobs=args.jobs,
+    )
+    before, after = quality["input"], quality["output"]
     watch.lap("metrics")
 
     n_v = np.array(nv)
@@ -156,7 +162,10 @@ def _sync(
         f"{format_error(after['cycle']):>9s}"
         f"   ({before['n_cycles']} directed 3-cycles of edges)"
     )
-    print("errors: Euclidean distance on unit-area shapes")
+    print(
+        "errors: Euclidean distance on unit-area shapes, at up to "
+        f"{SUMMARY_VERTICES} seeded vertices per shape"
+    )
     print("time: " + " | ".join(f"{name} {t:.1f} s" for name, t in watch.seconds.items()))
     if len(result.seconds) > 1:
         print("refine: " + ", ".join(f"{s} {t:.1f} s" for s, t in result.seconds.items()))

@@ -1,8 +1,8 @@
 """Side-by-side benchmark of refinement methods on a dataset described by ``dataset.toml``.
 
 :func:`run_benchmark` runs every method on the same initial maps, collection by
-collection, and evaluates on the dataset's test pairs (or on every input edge when the
-dataset names none):
+collection, and measures them all with :func:`czo.evaluation.evaluate.evaluate` on the
+dataset's test pairs (or on every input edge when the dataset names none):
 
 * ``error``: mean normalised geodesic error to the ground truth (Sec. 6), on a seeded
   subset of at most ``max_gt_points`` ground-truth points per pair (the same points for
@@ -12,34 +12,42 @@ dataset names none):
   gives mirrored ground truth);
 * ``bijectivity``: mean of ``||x_p - x_{T_ji(T_ij(p))}|| / sqrt(area)`` over the pairs;
 * ``cycle``: the same for compound maps around seeded random 3-cycles of shapes;
-* per-stage runtimes of the refinement (bases and initial maps timed separately).
+* per-stage runtimes of the refinement (bases and initial maps timed separately);
+* ``pairs``: the error, symmetric error and bijectivity of every test pair.
 
-:func:`write_report` writes ``results.json``, ``results.md`` (a table like the paper's
-Table 1) and cumulative error curves (``curves_<collection>.png``, ``curves_all.png``).
+Only the shapes joined to the test pairs by initial maps are refined: a shape without any
+map is left out (it would be an isolated node of the network), and test pairs that no chain
+of initial maps joins raise :class:`~czo.errors.DatasetError`.  A method that fails is
+recorded under ``failed`` and the others are still measured.
+
+:func:`czo.evaluation.report.write_report` writes the report as ``results.json``,
+``results.md`` and cumulative error curves.
 """
 
 from __future__ import annotations
 
-import json
-import multiprocessing as mp
 import platform
 import time
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from czo.datasets.described import Dataset, load_dataset
-from czo.evaluation.metrics import cumulative_curve, geodesic_error, return_error
-from czo.geometry.geodesic import GeodesicSolver
-from czo.geometry.shape import prepare_shapes
-from czo.io.atomic import atomic_write_text
+from czo.errors import DatasetError
+from czo.evaluation.evaluate import Evaluation, GroundTruth, evaluate
+from czo.geometry.shape import Shape, prepare_shapes
 from czo.maps.network import MapNetwork
+from czo.maps.result import InputMaps, MapResult
+from czo.maps.topology import component_labels
 from czo.parallel import n_cores
+from czo.sync.zoomout import dimension_schedule
 
-__all__ = ["BenchmarkConfig", "run_benchmark", "write_report", "format_table"]
+__all__ = ["BenchmarkConfig", "run_benchmark"]
+
+# Seconds between two progress lines of one long step.
+_LOG_EVERY = 15.0
 
 
 @dataclass
@@ -92,6 +100,32 @@ def _eval_pairs(ds: Dataset, names: list[str], edges):
     return edges
 
 
+def _joined_shapes(coll: str, names: list[str], edges, pairs) -> list[str]:
+    """The shapes of ``names`` in the one part of the network that holds every test pair.
+
+    Raises
+    ------
+    DatasetError
+        When no chain of initial maps joins the two shapes of a test pair, or the pairs
+        lie in several parts of the network.
+    """
+    idx = {n: t for t, n in enumerate(names)}
+    label = component_labels(len(names), [(idx[a], idx[b]) for a, b in edges])
+    for a, b in pairs:
+        if label[idx[a]] != label[idx[b]]:
+            raise DatasetError(
+                f"{coll}: no chain of initial maps joins the test pair {a} {b}: it cannot be "
+                "evaluated (give maps that connect it, or leave the pair out)"
+            )
+    parts = sorted({int(label[idx[a]]) for a, _ in pairs})
+    if len(parts) > 1:
+        raise DatasetError(
+            f"{coll}: the test pairs lie in {len(parts)} parts of the network that no initial "
+            "map joins; benchmark each part as its own collection"
+        )
+    return [n for n in names if label[idx[n]] == parts[0]]
+
+
 def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | None]:
     """Initial maps keyed by index pairs, and the landmark lines used (if any)."""
     idx = {n: t for t, n in enumerate(names)}
@@ -124,137 +158,25 @@ def _check_init(ds: Dataset, init: str) -> None:
     if init.startswith("landmarks:"):
         ok = init.split(":", 1)[1].isdigit() and ds.gt_kind is not None
     if not ok:
-        raise ValueError(
+        raise DatasetError(
             f"unknown --init {init!r}: use one of {ds.init_map_sets}, 'auto' or 'landmarks:L'"
             " (landmarks need ground truth)"
         )
 
 
-def _gt_subset(n_points: int, max_points: int | None, exclude, seed: int) -> np.ndarray:
-    keep = np.setdiff1d(np.arange(n_points), [] if exclude is None else exclude)
-    if max_points is None or keep.size <= max_points:
-        return keep
-    return np.sort(np.random.default_rng(seed).choice(keep, max_points, replace=False))
+def _logged(say: Callable[[str], None], desc: str, total: int) -> Callable[[Iterable], Iterator]:
+    """A ``progress(iterable)`` wrapper: one line ``desc: t/total`` every few seconds."""
 
+    def wrap(items: Iterable) -> Iterator:
+        t0 = last = time.perf_counter()
+        for t, item in enumerate(items, start=1):
+            yield item
+            now = time.perf_counter()
+            if t == total or now - last >= _LOG_EVERY:
+                say(f"{desc}: {t}/{total} ({now - t0:.0f} s)")
+                last = now
 
-def _eval_rows(n_vertices: int, cap: int | None, seed: int, shape: int) -> np.ndarray:
-    """Vertices of one shape whose bijectivity and cycles are evaluated (sorted)."""
-    if cap is None or n_vertices <= cap:
-        return np.arange(n_vertices)
-    rng = np.random.default_rng([seed, shape])
-    return np.sort(rng.choice(n_vertices, cap, replace=False))
-
-
-def _target_errors(target, jobs, exact: bool) -> list[tuple[np.ndarray, np.ndarray | None]]:
-    """Geodesic errors of every ``(method, images, gt, sym)`` job landing on ``target``.
-
-    One solver per target; its cache holds the fields of the GT points (heat method) or the
-    exact paths (landmarks), shared by every pair and method landing on this shape.
-    """
-    solver = GeodesicSolver(target, cache_bytes=8 * target.n_vertices * 2200)
-    out = []
-    for _, img, gt, sym in jobs:
-        at = np.arange(img.shape[0])
-        e = geodesic_error(target, img, at, gt, solver, exact=exact)
-        es = None if sym is None else geodesic_error(target, img, at, sym, solver, exact=exact)
-        out.append((e, es))
-    return out
-
-
-def _target_errors_all(targets, batches, exact: bool) -> list:
-    """:func:`_target_errors` for each target; exact paths run in one process per core.
-
-    potpourri3d's edge-flip solver holds the GIL (measured: two threads no faster than
-    one), so landmark evaluation uses forked processes; heat-method fields are BLAS-bound
-    and share a per-target cache, so they stay in this process.
-    """
-    workers = min(n_cores(), len(targets))
-    if exact and workers > 1 and "fork" in mp.get_all_start_methods():
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
-            return list(pool.map(_target_errors, targets, batches, [exact] * len(targets)))
-    return [_target_errors(t, b, exact) for t, b in zip(targets, batches, strict=True)]
-
-
-def _evaluate(ds, names, shapes, pairs, results, config, lm_lines) -> dict:
-    """Per method: the metric arrays of one collection."""
-    out = {m: {"errors": [], "sym_errors": [], "bij": [], "cycle": []} for m in results}
-    has_gt = ds.gt_kind is not None
-    has_sym = has_gt and ds.has_symmetric_gt
-    # Landmark ground truth has a few points per pair: exact polyhedral geodesics are cheap.
-    exact = ds.gt_kind == "landmarks"
-    idx = {n: t for t, n in enumerate(names)}
-    by_target: dict[str, list[tuple[str, str]]] = {}
-    for a, b in pairs:
-        by_target.setdefault(b, []).append((a, b))
-
-    dense: dict[tuple[str, int, int], np.ndarray] = {}
-
-    def image(m: str, i: int, j: int, verts: np.ndarray) -> np.ndarray:
-        """Images on ``S_j`` of the vertices ``verts`` of ``S_i`` under method ``m``.
-
-        Edge-map results hold dense arrays.  An embedding result computes each dense map
-        once (errors, bijectivity and cycles reuse it) when every vertex is evaluated, and
-        otherwise searches only the rows asked for (on a 28k-vertex shape a dense map is
-        a full nearest-neighbour search).  A missing map raises :class:`KeyError`.
-        """
-        res = results[m]
-        if getattr(res, "embeddings", None) is None:
-            return res.p2p(i, j)[verts]
-        if config.max_eval_vertices is not None:
-            return res.p2p(i, j, vertices=verts)
-        if (m, i, j) not in dense:
-            dense[(m, i, j)] = res.p2p(i, j)
-        return dense[(m, i, j)][verts]
-
-    def along(m: str, path: list[int], verts: np.ndarray) -> np.ndarray:
-        """Images of ``verts`` of ``S_path[0]`` along the maps of ``path`` (composition)."""
-        for i, j in zip(path[:-1], path[1:], strict=True):
-            uniq, inv = np.unique(verts, return_inverse=True)
-            verts = image(m, i, j, uniq)[inv]
-        return verts
-
-    if has_gt:
-        targets, batches = [], []
-        for b, group in by_target.items():
-            jobs = []
-            for a, _ in group:
-                ids_a, ids_b = ds.gt_correspondence(a, b)
-                sub = _gt_subset(len(ids_a), config.max_gt_points, lm_lines, config.seed)
-                sym = ds.gt_correspondence(a, b, symmetric=True)[1][sub] if has_sym else None
-                for m in results:
-                    jobs.append((m, image(m, idx[a], idx[b], ids_a[sub]), ids_b[sub], sym))
-            targets.append(shapes[idx[b]].mesh)
-            batches.append(jobs)
-        for jobs, errs in zip(batches, _target_errors_all(targets, batches, exact), strict=True):
-            for (m, *_), (e, es) in zip(jobs, errs, strict=True):
-                out[m]["errors"].append(e)
-                if es is not None:
-                    out[m]["sym_errors"].append(es if es.mean() < e.mean() else e)
-    rng = np.random.default_rng(config.seed)
-    n = len(names)
-    cycles = [
-        tuple(rng.choice(n, 3, replace=False)) for _ in range(config.n_cycles if n > 2 else 0)
-    ]
-    rows = [
-        _eval_rows(s.n_vertices, config.max_eval_vertices, config.seed, t)
-        for t, s in enumerate(shapes)
-    ]
-    for m in results:
-        # A method (or the input) without the reverse map or the cycle's maps is skipped.
-        for a, b in pairs:
-            i, j = idx[a], idx[b]
-            try:
-                back = along(m, [i, j, i], rows[i])
-            except KeyError:
-                continue
-            out[m]["bij"].append(return_error(shapes[i].mesh, rows[i], back).mean())
-        for a, b, c in cycles:
-            try:
-                loop = along(m, [a, b, c, a], rows[a])
-            except KeyError:
-                continue
-            out[m]["cycle"].append(return_error(shapes[a].mesh, rows[a], loop).mean())
-    return out
+    return wrap
 
 
 def run_benchmark(
@@ -262,8 +184,35 @@ def run_benchmark(
     config: BenchmarkConfig,
     *,
     progress: Callable[[str], None] | None = None,
+    checkpoint: Callable[[dict], None] | None = None,
+    maps_dir: str | Path | None = None,
 ) -> dict:
-    """Run ``config.methods`` side by side; return the results as a JSON-able dict."""
+    """Run ``config.methods`` side by side; return the results as a JSON-able dict.
+
+    Parameters
+    ----------
+    dataset_dir : folder with a ``dataset.toml``.
+    config : what to run.
+    progress : called with one line of text at each step (and every few seconds of a long
+        one).
+    checkpoint : called with the report so far after each collection (e.g. to write it).
+    maps_dir : write every method's maps (and the initial maps) as result files
+        ``maps_dir/{collection}/{method}.npz`` (:mod:`czo.io.results`), so that
+        ``czo show`` and ``czo export`` work on them.
+
+    Returns
+    -------
+    The report: settings, versions and per collection the metrics of every method
+    (``methods``), per-pair values (``pairs``) and the methods that raised (``failed``:
+    ``{method: message}``).
+
+    Raises
+    ------
+    DatasetError
+        Unknown init set or collection, or test pairs the initial maps do not join.
+    ValueError
+        An unknown method or parameter (before any work).
+    """
     from czo import __version__
     from czo.methods import make_method
 
@@ -273,7 +222,18 @@ def run_benchmark(
     colls = config.collections or list(ds.collections)
     unknown = [c for c in colls if c not in ds.collections]
     if unknown:
-        raise ValueError(f"{ds.name}: unknown collections {unknown} (have {list(ds.collections)})")
+        raise DatasetError(
+            f"{ds.name}: unknown collections {unknown} (have {list(ds.collections)})"
+        )
+    method_params = dict(
+        k_init=config.k_init,
+        k_final=config.k_final,
+        step=config.step,
+        seed=config.seed,
+        **config.params,
+    )
+    for m in config.methods:  # an unknown name or parameter fails before any work
+        make_method(m, **method_params)
     report = {
         "dataset": ds.name,
         "dataset_dir": str(dataset_dir),
@@ -293,78 +253,147 @@ def run_benchmark(
         "versions": _versions(__version__),
         "collections": {},
     }
-    method_params = dict(
-        k_init=config.k_init,
-        k_final=config.k_final,
-        step=config.step,
-        seed=config.seed,
-        **config.params,
-    )
     for coll in colls:
-        names = ds.collections[coll]
-        t0 = time.perf_counter()
-        meshes = [ds.load_mesh(n) for n in names]
-        shapes = prepare_shapes(
-            meshes, config.k_final, n_samples=config.n_samples, seed=config.seed
-        )
-        t_bases = time.perf_counter() - t0
-        edges = _edges_for_init(ds, config, names)
-        if not edges:
-            say(f"{coll}: no initial maps, skipped")
-            continue
-        t0 = time.perf_counter()
-        init, lm_lines = _initial_maps(ds, config, names, shapes, edges)
-        t_init = time.perf_counter() - t0
-        network = MapNetwork.from_shapes(shapes, init, require_connected=False)
-        pairs = _eval_pairs(ds, names, edges)
-        results = {"initial": _InitialMaps(init)}
-        seconds = {"initial": {"total": 0.0}}
-        for m in config.methods:
-            say(f"{coll}: {m} on {len(names)} shapes, {len(edges)} edges")
-            t0 = time.perf_counter()
-            res = make_method(m, **method_params).fit(shapes, network)
-            total = time.perf_counter() - t0
-            results[m] = res
-            seconds[m] = {**{k: float(v) for k, v in res.seconds.items()}, "total": total}
-        say(f"{coll}: evaluating {len(pairs)} pairs")
-        t0 = time.perf_counter()
-        metrics = _evaluate(ds, names, shapes, pairs, results, config, lm_lines)
-        report["collections"][coll] = {
-            "n_shapes": len(names),
-            "n_edges": len(edges),
-            "n_pairs": len(pairs),
-            "seconds_bases": t_bases,
-            "seconds_init": t_init,
-            "seconds_eval": time.perf_counter() - t0,
-            "methods": {m: _summary(metrics[m], seconds[m], len(edges)) for m in results},
-            "_errors": {m: metrics[m]["errors"] for m in results},
-        }
+        entry = _run_collection(ds, coll, config, method_params, say, maps_dir)
+        if entry is not None:
+            report["collections"][coll] = entry
+            if checkpoint is not None:
+                checkpoint(report)
     return report
 
 
-@dataclass
-class _InitialMaps:
-    """The input maps behind the method interface, so they are evaluated the same way."""
+def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | None:
+    """Refine and evaluate one collection; ``None`` when it has no initial maps."""
+    from czo.methods import METHODS, make_method
 
-    maps: dict
-
-    def p2p(self, i: int, j: int) -> np.ndarray:
-        return self.maps[(i, j)]
-
-
-def _mean(xs) -> float | None:
-    xs = [np.asarray(x, dtype=float).ravel() for x in xs]
-    if not xs:
+    names = ds.collections[coll]
+    edges = _edges_for_init(ds, config, names)
+    if not edges:
+        say(f"{coll}: no initial maps, skipped")
         return None
-    return float(np.concatenate(xs).mean())
-
-
-def _summary(metric: dict, seconds: dict, n_edges: int) -> dict:
+    pairs = _eval_pairs(ds, names, edges)
+    joined = _joined_shapes(coll, names, edges, pairs)
+    if len(joined) < len(names):
+        left = sorted(set(names) - set(joined))
+        say(f"{coll}: {len(left)} shapes joined to no test pair left out: {', '.join(left)}")
+        names = joined
+        edges = [(a, b) for a, b in edges if a in set(names)]
+    t0 = time.perf_counter()
+    meshes = [ds.load_mesh(n) for n in names]
+    shapes = prepare_shapes(
+        meshes,
+        config.k_final,
+        n_samples=config.n_samples,
+        seed=config.seed,
+        progress=_logged(say, f"{coll}: bases", len(meshes)),
+    )
+    t_bases = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    init, lm_lines = _initial_maps(ds, config, names, shapes, edges)
+    t_init = time.perf_counter() - t0
+    network = MapNetwork.from_shapes(shapes, init)
+    results: dict[str, MapResult] = {"initial": InputMaps.from_network(network)}
+    seconds = {"initial": {"total": 0.0}}
+    failed = {}
+    for m in config.methods:
+        say(f"{coll}: {m} on {len(names)} shapes, {len(edges)} edges")
+        params = dict(method_params)
+        if "progress" in METHODS[m].accepted():
+            n_dims = len(dimension_schedule(config.k_init, config.k_final, config.step))
+            params["progress"] = _logged(say, f"{coll}: {m}: dimensions", n_dims)
+        t0 = time.perf_counter()
+        try:
+            res = make_method(m, **params).fit(shapes, network)
+        except Exception as exc:  # recorded: the other methods are still measured
+            failed[m] = f"{type(exc).__name__}: {exc}"
+            say(f"{coll}: {m} failed: {failed[m]}")
+            continue
+        total = time.perf_counter() - t0
+        results[m] = res
+        seconds[m] = {**{k: float(v) for k, v in res.seconds.items()}, "total": total}
+    idx = {n: t for t, n in enumerate(names)}
+    pair_ids = [(idx[a], idx[b]) for a, b in pairs]
+    rng = np.random.default_rng(config.seed)
+    n = len(names)
+    cycles = [
+        tuple(int(v) for v in rng.choice(n, 3, replace=False))
+        for _ in range(config.n_cycles if n > 2 else 0)
+    ]
+    gt = GroundTruth.from_dataset(ds, names, exclude=lm_lines) if ds.gt_kind else None
+    say(f"{coll}: evaluating {len(pairs)} pairs")
+    t0 = time.perf_counter()
+    evals = evaluate(
+        results,
+        [s.mesh for s in shapes],
+        pair_ids,
+        gt,
+        cycles=cycles,
+        max_gt_points=config.max_gt_points,
+        max_vertices=config.max_eval_vertices,
+        seed=config.seed,
+        progress=lambda text: say(f"{coll}: {text}"),
+    )
+    if maps_dir is not None:
+        _save_maps(Path(maps_dir) / coll, ds, config, shapes, network, results)
     return {
-        "error": _mean(metric["errors"]),
-        "symmetric_error": _mean(metric["sym_errors"]),
-        "bijectivity": _mean([metric["bij"]]) if metric["bij"] else None,
-        "cycle": _mean([metric["cycle"]]) if metric["cycle"] else None,
+        "n_shapes": len(names),
+        "n_edges": len(edges),
+        "n_pairs": len(pairs),
+        "seconds_bases": t_bases,
+        "seconds_init": t_init,
+        "seconds_eval": time.perf_counter() - t0,
+        "methods": {m: _summary(evals[m], seconds[m], len(edges)) for m in results},
+        "pairs": {m: _per_pair(evals[m], pair_ids, names) for m in results},
+        "failed": failed,
+        "_errors": {m: [e for _, e in evals[m].errors] for m in results},
+    }
+
+
+def _save_maps(folder: Path, ds, config, shapes: list[Shape], network, results) -> None:
+    """Each result as ``folder/{method}.npz``, naming ``initial.npz`` as its initial maps."""
+    from czo.io.results import ResultMeta, save_result
+
+    folder.mkdir(parents=True, exist_ok=True)
+    meshes = [s.mesh for s in shapes]
+    paths = [ds.mesh_path(m.name) for m in meshes]
+    info = {
+        "command": "czo bench",
+        "dataset": str(Path(ds.root).resolve()),
+        "init": config.init,
+        "initial": str((folder / "initial.npz").resolve()),
+        "k_init": config.k_init,
+        "k_final": config.k_final,
+        "step": config.step,
+        "samples": config.n_samples,
+        "laplacian": "cotan",
+    }
+    for m, res in results.items():
+        meta = ResultMeta.from_meshes(meshes, paths, network.edges, method=m, info=info)
+        save_result(res, folder / f"{m}.npz", meta)
+
+
+def _per_pair(ev: Evaluation, pairs: list[tuple[int, int]], names: list[str]) -> list[dict]:
+    """One entry per test pair: its mean error, symmetric error and bijectivity."""
+    err = {p: float(e.mean()) for p, e in ev.errors}
+    sym = {p: float(e.mean()) for p, e in ev.symmetric_errors}
+    bij = dict(ev.bijectivity)
+    return [
+        {
+            "pair": [names[i], names[j]],
+            "error": err.get((i, j)),
+            "symmetric_error": sym.get((i, j)),
+            "bijectivity": bij.get((i, j)),
+        }
+        for i, j in pairs
+    ]
+
+
+def _summary(ev: Evaluation, seconds: dict, n_edges: int) -> dict:
+    return {
+        "error": ev.mean_error,
+        "symmetric_error": ev.mean_symmetric_error,
+        "bijectivity": ev.mean_bijectivity,
+        "cycle": ev.mean_cycle,
         "seconds": seconds,
         "seconds_per_edge": seconds.get("total", 0.0) / max(n_edges, 1),
     }
@@ -382,131 +411,3 @@ def _versions(czo_version: str) -> dict:
         "machine": platform.machine(),
         "cores": n_cores(),
     }
-
-
-def _overall(report: dict) -> dict:
-    """Per method: metrics pooled over collections (errors weighted by points)."""
-    pooled: dict[str, dict] = {}
-    for c in report["collections"].values():
-        for m, s in c["methods"].items():
-            p = pooled.setdefault(
-                m,
-                {
-                    "error": [],
-                    "symmetric_error": [],
-                    "bijectivity": [],
-                    "cycle": [],
-                    "total": 0.0,
-                    "edges": 0,
-                },
-            )
-            for key in ("error", "symmetric_error", "bijectivity", "cycle"):
-                if s[key] is not None:
-                    p[key].append((s[key], c["n_pairs"]))
-            p["total"] += s["seconds"].get("total", 0.0)
-            p["edges"] += c["n_edges"]
-    out = {}
-    for m, p in pooled.items():
-        row = {}
-        for key in ("error", "symmetric_error", "bijectivity", "cycle"):
-            vals = p[key]
-            row[key] = (
-                float(sum(v * w for v, w in vals) / sum(w for _, w in vals)) if vals else None
-            )
-        row["seconds"] = p["total"]
-        row["seconds_per_edge"] = p["total"] / max(p["edges"], 1)
-        out[m] = row
-    return out
-
-
-def format_table(report: dict) -> str:
-    """Markdown table: one row per method, pooled over collections, then per collection."""
-
-    def cell(v, scale=1e3):
-        return "–" if v is None else f"{v * scale:.1f}"
-
-    params = report["params"]
-    subset = params.get("max_eval_vertices")
-    on = f" on {subset} seeded vertices per shape" if subset else ""
-    lines = [
-        f"# {report['dataset']}: init `{report['init']}`",
-        "",
-        f"k {params['k_init']} → {params['k_final']} step {params['step']}, "
-        f"{params['n_samples']} samples; errors × 10⁻³ (geodesic / √area; bijectivity and "
-        f"cycles Euclidean / √area{on}); {report['versions']['cores']} cores.",
-        "",
-        "| method | error | sym. error | bijectivity | 3-cycle | runtime (s) | s / edge |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for m, r in _overall(report).items():
-        lines.append(
-            f"| {m} | {cell(r['error'])} | {cell(r['symmetric_error'])} | "
-            f"{cell(r['bijectivity'])} | {cell(r['cycle'])} | "
-            + ("–" if m == "initial" else f"{r['seconds']:.1f}")
-            + " | "
-            + ("–" if m == "initial" else f"{r['seconds_per_edge']:.3f}")
-            + " |"
-        )
-    lines += ["", "Per collection: error / bijectivity / 3-cycle (× 10⁻³):", ""]
-    colls = report["collections"]
-    methods = list(next(iter(colls.values()))["methods"]) if colls else []
-    lines.append("| collection | shapes | edges | pairs | " + " | ".join(methods) + " |")
-    lines.append("|---" * (4 + len(methods)) + "|")
-    for c, data in colls.items():
-        vals = [
-            " / ".join(cell(data["methods"][m][key]) for key in ("error", "bijectivity", "cycle"))
-            for m in methods
-        ]
-        lines.append(
-            f"| {c} | {data['n_shapes']} | {data['n_edges']} | {data['n_pairs']} | "
-            + " | ".join(vals)
-            + " |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def write_report(report: dict, out_dir: str | Path) -> list[Path]:
-    """Write ``results.json``, ``results.md`` and curve PNGs into ``out_dir``."""
-    from czo.viz.plot import plot_error_curves
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    pooled: dict[str, list[np.ndarray]] = {}
-    for c, data in report["collections"].items():
-        errs = data["_errors"]
-        curves, means = {}, {}
-        for m, e in errs.items():
-            if e:
-                arr = np.concatenate([np.ravel(x) for x in e])
-                pooled.setdefault(m, []).append(arr)
-                curves[m] = cumulative_curve(arr)
-                means[m] = float(arr.mean())
-        if curves:
-            written.append(
-                plot_error_curves(
-                    curves,
-                    out / f"curves_{c}.png",
-                    title=f"{report['dataset']} / {c}",
-                    mean_errors=means,
-                )
-            )
-    if len(report["collections"]) > 1 and pooled:
-        curves = {m: cumulative_curve(np.concatenate(v)) for m, v in pooled.items()}
-        means = {m: float(np.concatenate(v).mean()) for m, v in pooled.items()}
-        written.append(
-            plot_error_curves(
-                curves, out / "curves_all.png", title=report["dataset"], mean_errors=means
-            )
-        )
-    clean = {
-        **report,
-        "overall": _overall(report),
-        "collections": {
-            c: {k: v for k, v in d.items() if not k.startswith("_")}
-            for c, d in report["collections"].items()
-        },
-    }
-    atomic_write_text(out / "results.json", json.dumps(clean, indent=2))
-    atomic_write_text(out / "results.md", format_table(report))
-    return [out / "results.json", out / "results.md", *written]

@@ -131,6 +131,8 @@ def symmetric_geodesic_error(
     ids_target: np.ndarray,
     ids_target_mirrored: np.ndarray,
     solver: GeodesicSolver | None = None,
+    *,
+    exact: bool = False,
 ) -> SymmetricError:
     """Geodesic error that forgives a left/right flip of the whole map.
 
@@ -141,7 +143,7 @@ def symmetric_geodesic_error(
 
     Parameters
     ----------
-    target, p2p_source_to_target, ids_source, ids_target, solver :
+    target, p2p_source_to_target, ids_source, ids_target, solver, exact :
         As in :func:`geodesic_error`.
     ids_target_mirrored : ndarray, shape (p,), int
         Mirrored ground truth: ``ids_source[t]`` corresponds to the mirror image of
@@ -169,6 +171,7 @@ def symmetric_geodesic_error(
         np.concatenate([ids_source, ids_source]),
         np.concatenate([ids_target, mirrored]),
         solver,
+        exact=exact,
     )
     direct, flipped = both[: ids_source.shape[0]], both[ids_source.shape[0] :]
     use_flipped = bool(flipped.mean() < direct.mean()) if direct.size else False

@@ -27,12 +27,8 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_info
 
-from czo.evaluation.benchmark import (
-    BenchmarkConfig,
-    format_table,
-    run_benchmark,
-    write_report,
-)
+from czo.evaluation.benchmark import BenchmarkConfig, run_benchmark
+from czo.evaluation.report import format_table, write_report
 from czo.geometry.shape import prepare_shapes
 from czo.geometry.spectral import compute_basis
 from czo.io.atomic import atomic_write_text

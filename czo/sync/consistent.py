@@ -34,93 +34,21 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass, field
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from czo.geometry.shape import Shape
-from czo.maps.convert import fmap_from_p2p, p2p_from_embeddings
+from czo.maps.convert import fmap_from_p2p
 from czo.maps.knn import mutual_nearest_neighbors
-from czo.maps.network import MapNetwork, check_fit_inputs, shape_index
+from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.parallel import run_tasks
 from czo.sync.encode import sample_pinv
 from czo.sync.latent import cclb, orthonormalize_columns
+from czo.sync.result import CZOResult, IterationRecord
 from czo.sync.voting import voting_weights
 from czo.sync.zoomout import dimension_schedule
 from czo.timing import Stopwatch
-
-
-@dataclass(frozen=True)
-class IterationRecord:
-    """What one iteration did: its dimension, edge weights and time per stage (seconds).
-
-    Attributes
-    ----------
-    k : spectral dimension of the iteration.
-    weights : ``{(i, j): omega}``, the consistency weight of the point-wise edge ``(i, j)``
-        (map ``T_ij``, encoded as ``C_ji``); CZO-iso weighs both directions of every pair.
-    seconds : wall time per stage.
-    """
-
-    k: int
-    weights: dict[tuple[int, int], float]
-    seconds: dict[str, float]
-
-
-@dataclass(eq=False)
-class CZOResult:
-    """Synchronised collection.
-
-    Attributes
-    ----------
-    names : shape names, in network order
-    embeddings : per shape ``(n_i, m)`` dense ``Psi_i = Phi_i Y_i``
-    cclb : per shape ``(k, m)`` latent basis ``Y_i`` of the embeddings: the canonical
-        consistent latent basis, orthonormalised per shape when ``params["orthonormalize"]``
-    history : one :class:`IterationRecord` per dimension
-    params : the parameters used
-    """
-
-    names: list[str]
-    embeddings: list[np.ndarray]
-    cclb: list[np.ndarray]
-    history: list[IterationRecord] = field(default_factory=list)
-    params: dict = field(default_factory=dict)
-
-    def index(self, shape: int | str) -> int:
-        return shape_index(self.names, shape)
-
-    def p2p(
-        self,
-        i: int | str,
-        j: int | str,
-        *,
-        vertices: np.ndarray | None = None,
-        n_jobs: int | None = None,
-    ) -> np.ndarray:
-        """Map ``T_ij : S_i -> S_j`` for any pair, by Eq. (5).
-
-        Returns the dense map (int ``(n_i,)``), or with ``vertices`` (int ``(p,)``, vertices
-        of ``S_i``) only their images (int ``(p,)``), searching just those rows.
-        """
-        a, b = self.index(i), self.index(j)
-        emb_i = self.embeddings[a] if vertices is None else self.embeddings[a][vertices]
-        return p2p_from_embeddings(emb_i, self.embeddings[b], n_jobs=n_jobs)
-
-    def fmap(self, i: int | str, j: int | str) -> np.ndarray:
-        """Functional map ``C_ij = Y_j Y_i^+`` (``(k, k)``): functions of ``S_i`` to ``S_j``."""
-        a, b = self.index(i), self.index(j)
-        return self.cclb[b] @ np.linalg.pinv(self.cclb[a])
-
-    @property
-    def seconds(self) -> dict[str, float]:
-        """Total time per stage over all iterations."""
-        tot: dict[str, float] = {}
-        for rec in self.history:
-            for s, t in rec.seconds.items():
-                tot[s] = tot.get(s, 0.0) + t
-        return tot
 
 
 class ConsistentZoomOut:

@@ -1,0 +1,192 @@
+"""The result of Consistent ZoomOut: per-shape embeddings, from which every pair's map follows.
+
+:class:`CZOResult` implements :class:`czo.maps.result.MapResult`: ``p2p(i, j)`` is Eq. (5)
+on the stored embeddings ``Psi_i = Phi_i Y_i`` for any pair, and ``to_arrays`` /
+``from_arrays`` are the ``embeddings`` kind of the result file (``docs/results.md``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from czo.errors import ResultError
+from czo.maps.convert import p2p_from_embeddings
+from czo.maps.network import shape_index
+
+__all__ = ["IterationRecord", "CZOResult"]
+
+# Result format version 1 keyed the weights by the functional edge: its `weight_edges` row
+# (a, b) is the point-wise edge (b, a) of later versions.
+_FUNCTIONAL_WEIGHT_EDGES = 1
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """What one iteration did: its dimension, edge weights and time per stage (seconds).
+
+    Attributes
+    ----------
+    k : spectral dimension of the iteration.
+    weights : ``{(i, j): omega}``, the consistency weight of the point-wise edge ``(i, j)``
+        (map ``T_ij``, encoded as ``C_ji``); CZO-iso weighs both directions of every pair.
+    seconds : wall time per stage.
+    """
+
+    k: int
+    weights: dict[tuple[int, int], float]
+    seconds: dict[str, float]
+
+
+@dataclass(eq=False)
+class CZOResult:
+    """Synchronised collection.
+
+    Attributes
+    ----------
+    names : shape names, in network order
+    embeddings : per shape ``(n_i, m)`` dense ``Psi_i = Phi_i Y_i``
+    cclb : per shape ``(k, m)`` latent basis ``Y_i`` of the embeddings: the canonical
+        consistent latent basis, orthonormalised per shape when ``params["orthonormalize"]``
+    history : one :class:`IterationRecord` per dimension
+    params : the parameters used
+    """
+
+    kind: ClassVar[str] = "embeddings"
+
+    names: list[str]
+    embeddings: list[np.ndarray]
+    cclb: list[np.ndarray]
+    history: list[IterationRecord] = field(default_factory=list)
+    params: dict = field(default_factory=dict)
+
+    def index(self, shape: int | str) -> int:
+        """Position of a shape given by index or name."""
+        return shape_index(self.names, shape)
+
+    @property
+    def n_vertices(self) -> tuple[int, ...]:
+        """Vertex count ``n_i`` of each shape (rows of its embedding)."""
+        return tuple(int(e.shape[0]) for e in self.embeddings)
+
+    def p2p(
+        self,
+        i: int | str,
+        j: int | str,
+        *,
+        vertices: np.ndarray | None = None,
+        n_jobs: int | None = None,
+    ) -> np.ndarray:
+        """Map ``T_ij : S_i -> S_j`` for any pair, by Eq. (5).
+
+        Returns the dense map (int ``(n_i,)``), or with ``vertices`` (int ``(p,)``, vertices
+        of ``S_i``) only their images (int ``(p,)``), searching just those rows; ``n_jobs``
+        threads for the search (:func:`czo.maps.knn.nearest_neighbors`).
+        """
+        a, b = self.index(i), self.index(j)
+        emb_i = self.embeddings[a] if vertices is None else self.embeddings[a][vertices]
+        return p2p_from_embeddings(emb_i, self.embeddings[b], n_jobs=n_jobs)
+
+    def fmap(self, i: int | str, j: int | str) -> np.ndarray:
+        """Functional map ``C_ij = Y_j Y_i^+`` (``(k, k)``): functions of ``S_i`` to ``S_j``.
+
+        The functional map of ``p2p(j, i)`` (Eq. 1) on the latent functions:
+        ``C_ij Y_i = Y_j``.
+        """
+        a, b = self.index(i), self.index(j)
+        return self.cclb[b] @ np.linalg.pinv(self.cclb[a])
+
+    @property
+    def seconds(self) -> dict[str, float]:
+        """Total time per stage over all iterations."""
+        tot: dict[str, float] = {}
+        for rec in self.history:
+            for s, t in rec.seconds.items():
+                tot[s] = tot.get(s, 0.0) + t
+        return tot
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """``vertex_offsets``, ``embeddings`` (float32), ``cclb`` and the ``history_*`` keys."""
+        offsets = np.concatenate([[0], np.cumsum(self.n_vertices)]).astype(np.int64)
+        return {
+            "vertex_offsets": offsets,
+            "embeddings": np.vstack(self.embeddings).astype(np.float32),
+            "cclb": np.stack(self.cclb).astype(np.float64),
+            **_history_arrays(self.history),
+        }
+
+    @classmethod
+    def from_arrays(
+        cls,
+        arrays: Mapping[str, np.ndarray],
+        *,
+        names: list[str],
+        n_vertices: np.ndarray,
+        params: dict,
+        format_version: int,
+    ) -> CZOResult:
+        """The result of :meth:`to_arrays`'s arrays (embeddings back as float64).
+
+        Files of format version 1 stored the functional edge of each weight: read back
+        keyed by the point-wise edge like later versions.
+        """
+        n = np.asarray(n_vertices)
+        offsets = arrays["vertex_offsets"]
+        emb = arrays["embeddings"]
+        cclb = arrays["cclb"]
+        if not np.array_equal(np.diff(offsets), n) or offsets[-1] != emb.shape[0]:
+            raise ResultError("corrupt result file: embedding rows do not match shapes")
+        if cclb.shape[0] != len(n) or cclb.shape[2] != emb.shape[1]:
+            raise ResultError("corrupt result file: CCLB does not match embeddings")
+        return cls(
+            names=list(names),
+            embeddings=[emb[offsets[t] : offsets[t + 1]].astype(np.float64) for t in range(len(n))],
+            cclb=list(cclb),
+            history=_history(arrays, format_version),
+            params=params,
+        )
+
+
+def _history_arrays(history: list[IterationRecord]) -> dict[str, np.ndarray]:
+    stages: list[str] = []
+    wedges: list[tuple[int, int]] = []
+    for rec in history:
+        stages += [s for s in rec.seconds if s not in stages]
+        wedges += [e for e in rec.weights if e not in set(wedges)]
+    wedges.sort()
+    seconds = np.full((len(history), len(stages)), np.nan)
+    weights = np.full((len(history), len(wedges)), np.nan)
+    col = {e: c for c, e in enumerate(wedges)}
+    for t, rec in enumerate(history):
+        for c, s in enumerate(stages):
+            if s in rec.seconds:
+                seconds[t, c] = rec.seconds[s]
+        for e, w in rec.weights.items():
+            weights[t, col[e]] = w
+    return {
+        "history_k": np.array([rec.k for rec in history], dtype=np.int64),
+        "history_stages": np.array(stages, dtype=str).reshape(len(stages)),
+        "history_seconds": seconds,
+        "weight_edges": np.array(wedges, dtype=np.int64).reshape(-1, 2),
+        "history_weights": weights,
+    }
+
+
+def _history(arrays: Mapping[str, np.ndarray], version: int) -> list[IterationRecord]:
+    ks = arrays["history_k"]
+    stages = [str(s) for s in arrays["history_stages"]]
+    seconds = arrays["history_seconds"]
+    rows = arrays["weight_edges"].reshape(-1, 2)
+    if version <= _FUNCTIONAL_WEIGHT_EDGES:
+        rows = rows[:, ::-1]
+    wedges = [(int(a), int(b)) for a, b in rows]
+    weights = arrays["history_weights"]
+    out = []
+    for t, k in enumerate(ks):
+        secs = {s: float(seconds[t, c]) for c, s in enumerate(stages) if np.isfinite(seconds[t, c])}
+        w = {e: float(weights[t, c]) for c, e in enumerate(wedges) if np.isfinite(weights[t, c])}
+        out.append(IterationRecord(int(k), w, secs))
+    return out
