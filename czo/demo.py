@@ -38,7 +38,8 @@ from czo.maps.network import MapNetwork
 from czo.maps.result import InputMaps, MapResult
 from czo.methods import refine
 from czo.sync.zoomout import dimension_schedule
-from czo.viz.plot import render_meshes, vertex_colors
+from czo.viz.colors import vertex_colors
+from czo.viz.plot import render_meshes
 
 __all__ = ["demo_network", "run_demo", "main"]
 

@@ -198,6 +198,7 @@ def test_show_draws_the_map_a_to_b_that_export_writes(coll, synced, tmp_path, mo
     """``czo show A B`` pictures T_AB, the map ``czo export A B`` writes: B (codomain) carries
     the colours, each vertex of A (domain) takes the colour of its image under T_AB."""
     from czo.viz import plot
+    from czo.viz.colors import vertex_colors
 
     _, out = synced
     a, b = coll.names[1], coll.names[3]
@@ -214,7 +215,7 @@ def test_show_draws_the_map_a_to_b_that_export_writes(coll, synced, tmp_path, mo
     assert main(["show", str(out), a, b, "--png", str(tmp_path / "ab.png")]) == 0
     domain, codomain = seen["meshes"]
     assert (domain.name, codomain.name) == (a, b)
-    np.testing.assert_array_equal(seen["colors"][1], plot.vertex_colors(codomain))
+    np.testing.assert_array_equal(seen["colors"][1], vertex_colors(codomain))
     np.testing.assert_array_equal(seen["colors"][0], seen["colors"][1][p2p_ab])
     assert f"{a} -> {b}" in seen["titles"][0]
 

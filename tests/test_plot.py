@@ -1,4 +1,4 @@
-"""Tests for czo.viz.plot: PNG output, colour transfer through maps, input validation."""
+"""Tests for czo.viz (plot, colors): PNG output, colour transfer through maps, input validation."""
 
 from __future__ import annotations
 
@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
+from czo.errors import MapError
 from czo.geometry.mesh import Mesh
 from czo.viz import plot
+from czo.viz.colors import checker_colors, transfer_colors, vertex_colors
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -65,7 +67,7 @@ def assert_picture(path: Path, size: tuple[int, int] | None = None) -> np.ndarra
 
 def test_vertex_colors_are_valid_smooth_and_varied():
     mesh = torus()
-    colors = plot.vertex_colors(mesh)
+    colors = vertex_colors(mesh)
     assert colors.shape == (mesh.n_vertices, 3)
     assert colors.min() >= 0.0 and colors.max() <= 1.0
     assert len(np.unique(colors.round(3), axis=0)) > 0.9 * mesh.n_vertices
@@ -73,13 +75,13 @@ def test_vertex_colors_are_valid_smooth_and_varied():
     # Smooth: colours change little across any edge.
     edges = mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     assert np.abs(colors[edges[:, 0]] - colors[edges[:, 1]]).max() < 0.25
-    np.testing.assert_array_equal(colors, plot.vertex_colors(mesh))
+    np.testing.assert_array_equal(colors, vertex_colors(mesh))
 
 
 def test_checker_colors_alternate_between_two_shades():
     mesh = bumpy_sphere()
-    checker = plot.checker_colors(mesh)
-    base = plot.vertex_colors(mesh)
+    checker = checker_colors(mesh)
+    base = vertex_colors(mesh)
     assert checker.shape == base.shape
     assert checker.min() >= 0.0 and checker.max() <= 1.0
     plain = np.isclose(checker, base).all(axis=1)
@@ -90,19 +92,19 @@ def test_checker_colors_alternate_between_two_shades():
 def test_identity_map_gives_the_domain_the_codomain_colours():
     codomain = torus()
     for texture in ("color", "checker"):
-        colors_domain, colors_codomain = plot.transfer_colors(
+        colors_domain, colors_codomain = transfer_colors(
             codomain, codomain, np.arange(codomain.n_vertices), texture=texture
         )
         np.testing.assert_array_equal(colors_domain, colors_codomain)
     # Same surface, new numbering: the true map pulls back the colour of each point.
     codomain = bumpy_sphere()
     domain, p2p_domain_to_codomain = permuted_copy(codomain)
-    colors_domain, colors_codomain = plot.transfer_colors(
+    colors_domain, colors_codomain = transfer_colors(
         domain=domain, codomain=codomain, p2p_domain_to_codomain=p2p_domain_to_codomain
     )
-    np.testing.assert_array_equal(colors_codomain, plot.vertex_colors(codomain))
+    np.testing.assert_array_equal(colors_codomain, vertex_colors(codomain))
     np.testing.assert_array_equal(colors_domain, colors_codomain[p2p_domain_to_codomain])
-    np.testing.assert_allclose(colors_domain, plot.vertex_colors(domain), atol=1e-12)
+    np.testing.assert_allclose(colors_domain, vertex_colors(domain), atol=1e-12)
 
 
 def test_render_color_transfer_draws_the_domain_in_the_codomain_colours(tmp_path, monkeypatch):
@@ -124,9 +126,9 @@ def test_render_color_transfer_draws_the_domain_in_the_codomain_colours(tmp_path
     )
     assert out == tmp_path / "t.png"
     assert seen["meshes"] == [domain, codomain]  # read left to right: domain -> codomain
-    np.testing.assert_array_equal(seen["colors"][1], plot.vertex_colors(codomain))
+    np.testing.assert_array_equal(seen["colors"][1], vertex_colors(codomain))
     np.testing.assert_array_equal(
-        seen["colors"][0], plot.vertex_colors(codomain)[p2p_domain_to_codomain]
+        seen["colors"][0], vertex_colors(codomain)[p2p_domain_to_codomain]
     )
     assert seen["titles"] == ("b_shuffled -> b", "b (colours)")
 
@@ -144,7 +146,7 @@ def test_render_color_transfer_writes_a_real_png(tmp_path, texture):
 
 def test_render_meshes_default_size_view_and_overwrite(tmp_path):
     meshes = [torus(), bumpy_sphere()]
-    colors = [plot.vertex_colors(m) for m in meshes]
+    colors = [vertex_colors(m) for m in meshes]
     path = tmp_path / "two.png"
     plot.render_meshes(meshes, colors, path, ["a", "b"])
     first = assert_picture(path)
@@ -174,8 +176,8 @@ def test_render_5k_vertex_pair(tmp_path):
 @pytest.mark.parametrize(
     "bad, message",
     [
-        (np.zeros(10, dtype=np.int64), r"shape \(800,\)"),
-        (np.zeros((800, 1), dtype=np.int64), r"shape \(800,\)"),
+        (np.zeros(10, dtype=np.int64), r"has 10 entries, expected 800"),
+        (np.zeros((800, 1), dtype=np.int64), r"1-D index array, got shape \(800, 1\)"),
         (np.full(800, 600), "out of range"),
         (np.full(800, -1), "out of range"),
         (np.zeros(800), "integer"),
@@ -184,7 +186,7 @@ def test_render_5k_vertex_pair(tmp_path):
 def test_bad_maps_raise_naming_the_meshes(tmp_path, bad, message):
     codomain, domain = bumpy_sphere(name="cat0"), torus(name="cat1")  # 600 and 800 vertices
     path = tmp_path / "bad.png"
-    with pytest.raises(ValueError, match=message) as info:
+    with pytest.raises(MapError, match=message) as info:
         plot.render_color_transfer(domain, codomain, bad, path)
     assert "domain mesh 'cat1' -> codomain mesh 'cat0'" in str(info.value)
     with pytest.raises(ValueError, match=r"p2p_domains_to_codomain\[1\].*'cat1'.*'cat0'"):
@@ -195,11 +197,11 @@ def test_bad_maps_raise_naming_the_meshes(tmp_path, bad, message):
 def test_other_bad_inputs(tmp_path):
     mesh = torus()
     with pytest.raises(ValueError, match="unknown texture"):
-        plot.transfer_colors(mesh, mesh, np.arange(mesh.n_vertices), texture="plaid")
+        transfer_colors(mesh, mesh, np.arange(mesh.n_vertices), texture="plaid")
     with pytest.raises(ValueError, match=r"colors\[0\].*'torus'.*\(800, 3\)"):
         plot.render_meshes([mesh], [np.zeros((799, 3))], tmp_path / "x.png")
     with pytest.raises(ValueError, match="1 color arrays for 2 meshes"):
-        plot.render_meshes([mesh, mesh], [plot.vertex_colors(mesh)], tmp_path / "x.png")
+        plot.render_meshes([mesh, mesh], [vertex_colors(mesh)], tmp_path / "x.png")
     with pytest.raises(ValueError, match="same non-zero length"):
         plot.plot_error_curves({"a": (np.arange(3), np.arange(4))}, tmp_path / "c.png")
 

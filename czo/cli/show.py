@@ -29,7 +29,8 @@ def cmd_show(args: argparse.Namespace) -> int:
         return _show_curves(result, meta, args.gt, png)
     if args.a is None or args.b is None:
         raise CLIError("show needs two shape names A B (or --curves --gt DATASET_DIR)")
-    from czo.viz.plot import render_meshes, transfer_colors
+    from czo.viz.colors import transfer_colors
+    from czo.viz.plot import render_meshes
 
     i, j = shape_position(meta.names, args.a), shape_position(meta.names, args.b)
     domain = load_result_mesh(meta, i, args.mesh_dir)

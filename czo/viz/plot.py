@@ -10,9 +10,8 @@ so importing or calling czo never changes the user's backend.
 
 Maps follow ``docs/conventions.md``: a map ``p2p_domain_to_codomain`` (length
 ``domain.n_vertices``) is drawn by colouring its codomain and pulling the colours back to the
-domain through the map, ``colors_domain = colors_codomain[p2p_domain_to_codomain]``.  A good
-map therefore paints each region of the domain with the colour of the region of the codomain
-it goes to.
+domain through the map (:func:`czo.viz.colors.transfer_colors`).  A good map therefore
+paints each region of the domain with the colour of the region of the codomain it goes to.
 
 The camera is shared by all panels of a picture.  By default it is chosen from the first
 mesh: its principal axes are rotated so that the largest is horizontal, the second points
@@ -32,15 +31,12 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
-from scipy.stats import rankdata
 
 from czo.geometry.mesh import Mesh
 from czo.io.atomic import atomic_write
+from czo.viz.colors import check_map, mesh_label, principal_axes, texture_colors, transfer_colors
 
 __all__ = [
-    "vertex_colors",
-    "checker_colors",
-    "transfer_colors",
     "render_meshes",
     "render_color_transfer",
     "render_map_grid",
@@ -51,148 +47,9 @@ _DPI = 100
 _AUTO_VIEW = (12.0, -72.0)  # a little above and to the side of the smallest principal axis
 _LIGHT = np.array([-0.35, 0.5, 0.8]) / np.linalg.norm([-0.35, 0.5, 0.8])  # screen frame
 _AMBIENT = 0.3
-_SATURATION = 1.5
 _PANEL_HEIGHT_PX = 360
 _TITLE_PX = 34
 _TITLE_FONTSIZE = 13
-
-
-def _principal_axes(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centroid ``(3,)`` and principal axes ``(3, 3)`` (rows, decreasing variance).
-
-    Each axis is signed so that its largest component is positive, which keeps the result
-    deterministic and keeps an axis-aligned "up" pointing up.
-    """
-    center = vertices.mean(axis=0)
-    _, _, vt = np.linalg.svd(vertices - center, full_matrices=False)
-    signs = np.sign(vt[np.arange(3), np.abs(vt).argmax(axis=1)])
-    return center, vt * signs[:, None]
-
-
-def _normalised_coordinates(mesh: Mesh) -> np.ndarray:
-    """Vertices in the mesh's principal frame, each axis min-max scaled to ``[0, 1]``."""
-    center, axes = _principal_axes(mesh.vertices)
-    x = (mesh.vertices - center) @ axes.T
-    lo, hi = x.min(axis=0), x.max(axis=0)
-    return (x - lo) / np.where(hi > lo, hi - lo, 1.0)
-
-
-def vertex_colors(mesh: Mesh) -> np.ndarray:
-    """Smooth, distinctive per-vertex colours from the mesh's normalised coordinates.
-
-    The principal coordinates (largest variance first) become red, green and blue.  Each is
-    the average of its min-max scaling and its rank scaling (so that a long thin part, like a
-    tail, does not squeeze the rest into a narrow band of colour); saturation is then raised
-    and black avoided so that the shading stays visible.
-
-    Parameters
-    ----------
-    mesh : Mesh with ``n_vertices`` vertices.
-
-    Returns
-    -------
-    colors : ndarray, shape (n_vertices, 3)
-        RGB in ``[0, 1]``.
-    """
-    t = _normalised_coordinates(mesh)
-    # Average ranks of ties keep the colours independent of the vertex numbering.
-    rank = (rankdata(t, axis=0) - 1.0) / max(mesh.n_vertices - 1, 1)
-    rgb = 0.08 + 0.9 * (0.5 * t + 0.5 * rank)
-    grey = rgb.mean(axis=1, keepdims=True)
-    return np.clip(grey + _SATURATION * (rgb - grey), 0.0, 1.0)
-
-
-def checker_colors(mesh: Mesh, n_cells: int = 10) -> np.ndarray:
-    """Vertex colours of a 3-D checkerboard laid over :func:`vertex_colors`.
-
-    Cubic cells (``n_cells`` along the largest principal axis) alternate between the smooth
-    colour and a pale version of it, so that a map shows both where regions go and how
-    much it stretches or tears them.
-
-    Parameters
-    ----------
-    mesh : Mesh with ``n_vertices`` vertices.
-    n_cells : number of cells along the largest principal axis.
-
-    Returns
-    -------
-    colors : ndarray, shape (n_vertices, 3)
-        RGB in ``[0, 1]``.
-    """
-    center, axes = _principal_axes(mesh.vertices)
-    x = (mesh.vertices - center) @ axes.T
-    cell = np.ptp(x[:, 0]) / n_cells
-    parity = np.floor((x - x.min(axis=0)) / cell).astype(np.int64).sum(axis=1) % 2
-    base = vertex_colors(mesh)
-    return np.where(parity[:, None] == 1, 0.6 + 0.4 * base, base)
-
-
-def _mesh_label(mesh: Mesh, role: str) -> str:
-    return f"{role} mesh {mesh.name!r}" if mesh.name else f"{role} mesh"
-
-
-def _check_p2p(
-    p2p_domain_to_codomain: np.ndarray, domain: Mesh, codomain: Mesh, arg: str
-) -> np.ndarray:
-    """Validate a map ``domain -> codomain``; return it as int64 ``(domain.n_vertices,)``."""
-    p2p = np.asarray(p2p_domain_to_codomain)
-    what = f"{arg} ({_mesh_label(domain, 'domain')} -> {_mesh_label(codomain, 'codomain')})"
-    if p2p.ndim != 1 or p2p.shape[0] != domain.n_vertices:
-        raise ValueError(
-            f"{what} must have shape ({domain.n_vertices},) = (domain.n_vertices,), got {p2p.shape}"
-        )
-    if not np.issubdtype(p2p.dtype, np.integer):
-        raise ValueError(f"{what} must hold integer vertex indices, got dtype {p2p.dtype}")
-    lo, hi = int(p2p.min()), int(p2p.max())
-    if lo < 0 or hi >= codomain.n_vertices:
-        raise ValueError(
-            f"{what} indices out of range [0, {codomain.n_vertices - 1}] of the codomain "
-            f"(min {lo}, max {hi})"
-        )
-    return p2p.astype(np.int64, copy=False)
-
-
-def _texture_colors(mesh: Mesh, texture: str) -> np.ndarray:
-    if texture == "color":
-        return vertex_colors(mesh)
-    if texture == "checker":
-        return checker_colors(mesh)
-    raise ValueError(f"unknown texture {texture!r} (use 'color' or 'checker')")
-
-
-def transfer_colors(
-    domain: Mesh,
-    codomain: Mesh,
-    p2p_domain_to_codomain: np.ndarray,
-    *,
-    texture: str = "color",
-) -> tuple[np.ndarray, np.ndarray]:
-    """Colour the codomain and pull the colours back to the domain through the map.
-
-    Parameters
-    ----------
-    domain : Mesh with ``n_d`` vertices, where the map starts.
-    codomain : Mesh with ``n_c`` vertices, the one that is coloured.
-    p2p_domain_to_codomain : int ndarray, shape (n_d,)
-        Vertex ``p`` of the domain goes to vertex ``p2p_domain_to_codomain[p]`` of the
-        codomain.
-    texture : ``"color"`` (:func:`vertex_colors`) or ``"checker"`` (:func:`checker_colors`).
-
-    Returns
-    -------
-    colors_domain : ndarray, shape (n_d, 3)
-        ``colors_codomain[p2p_domain_to_codomain]``.
-    colors_codomain : ndarray, shape (n_c, 3)
-
-    Raises
-    ------
-    ValueError
-        For a map of the wrong length or with indices out of range (the message names both
-        meshes), or an unknown ``texture``.
-    """
-    p2p = _check_p2p(p2p_domain_to_codomain, domain, codomain, "p2p_domain_to_codomain")
-    colors_codomain = _texture_colors(codomain, texture)
-    return colors_codomain[p2p], colors_codomain
 
 
 def _view_basis(elev: float, azim: float) -> np.ndarray:
@@ -207,7 +64,7 @@ def _camera(first: Mesh, view: tuple[float, float] | None) -> np.ndarray:
     """World -> screen rotation ``(3, 3)``: rows are screen right, up and towards the eye."""
     if view is not None:
         return _view_basis(*view)
-    _, axes = _principal_axes(first.vertices)
+    _, axes = principal_axes(first.vertices)
     # Largest principal axis -> x, second -> z (up), smallest -> y (depth); keep it a proper
     # rotation, or the picture would be mirrored.
     world = np.stack([axes[0], axes[2], axes[1]])
@@ -230,11 +87,11 @@ def _check_colors(colors: np.ndarray, mesh: Mesh, i: int) -> np.ndarray:
     colors = np.asarray(colors, dtype=np.float64)
     if colors.shape != (mesh.n_vertices, 3):
         raise ValueError(
-            f"colors[{i}] for {_mesh_label(mesh, 'the')} must have shape "
+            f"colors[{i}] for {mesh_label(mesh, 'the')} must have shape "
             f"({mesh.n_vertices}, 3), got {colors.shape}"
         )
     if not np.isfinite(colors).all():
-        raise ValueError(f"colors[{i}] for {_mesh_label(mesh, 'the')} has non-finite values")
+        raise ValueError(f"colors[{i}] for {mesh_label(mesh, 'the')} has non-finite values")
     return colors
 
 
@@ -378,7 +235,7 @@ def render_color_transfer(
 
     Raises
     ------
-    ValueError
+    czo.errors.MapError
         For a map of the wrong length or with indices out of range; the message names both
         meshes.
     """
@@ -435,9 +292,9 @@ def render_map_grid(
     domains = list(domains)
     if len(p2p_domains_to_codomain) != len(domains):
         raise ValueError(f"got {len(p2p_domains_to_codomain)} maps for {len(domains)} domains")
-    colors_codomain = _texture_colors(codomain, texture)
+    colors_codomain = texture_colors(codomain, texture)
     colors_domains = [
-        colors_codomain[_check_p2p(p2p, domain, codomain, f"p2p_domains_to_codomain[{d}]")]
+        colors_codomain[check_map(p2p, domain, codomain, f"p2p_domains_to_codomain[{d}]")]
         for d, (domain, p2p) in enumerate(zip(domains, p2p_domains_to_codomain, strict=True))
     ]
     if titles is None:
