@@ -10,8 +10,8 @@ __all__ = ["Stopwatch"]
 class Stopwatch:
     """Seconds spent in consecutive stages of a computation.
 
-    The watch starts when it is created; ``lap("encode")`` adds the time since the start or
-    the previous lap to ``seconds["encode"]`` (a stage met again adds up).
+    The watch starts when it is created; ``lap("encode")`` adds the time since the start,
+    the previous lap or :meth:`restart` to ``seconds["encode"]`` (a stage met again adds up).
 
     Attributes
     ----------
@@ -30,3 +30,7 @@ class Stopwatch:
         self.seconds[stage] = self.seconds.get(stage, 0.0) + spent
         self._last = now
         return spent
+
+    def restart(self) -> None:
+        """Start the next stage now: the time since the previous lap belongs to no stage."""
+        self._last = time.perf_counter()

@@ -43,6 +43,7 @@ from czo.maps.result import InputMaps, MapResult
 from czo.maps.topology import component_labels
 from czo.parallel import n_cores
 from czo.sync.zoomout import dimension_schedule
+from czo.timing import Stopwatch
 
 __all__ = ["BenchmarkConfig", "run_benchmark"]
 
@@ -278,7 +279,7 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
         say(f"{coll}: {len(left)} shapes joined to no test pair left out: {', '.join(left)}")
         names = joined
         edges = [(a, b) for a, b in edges if a in set(names)]
-    t0 = time.perf_counter()
+    watch = Stopwatch()
     meshes = [ds.load_mesh(n) for n in names]
     shapes = prepare_shapes(
         meshes,
@@ -287,10 +288,9 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
         seed=config.seed,
         progress=_logged(say, f"{coll}: bases", len(meshes)),
     )
-    t_bases = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    watch.lap("bases")
     init, lm_lines = _initial_maps(ds, config, names, shapes, edges)
-    t_init = time.perf_counter() - t0
+    watch.lap("init")
     network = MapNetwork.from_shapes(shapes, init)
     results: dict[str, MapResult] = {"initial": InputMaps.from_network(network)}
     seconds = {"initial": {"total": 0.0}}
@@ -301,14 +301,14 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
         if "progress" in METHODS[m].accepted():
             n_dims = len(dimension_schedule(config.k_init, config.k_final, config.step))
             params["progress"] = _logged(say, f"{coll}: {m}: dimensions", n_dims)
-        t0 = time.perf_counter()
+        watch.restart()
         try:
             res = make_method(m, **params).fit(shapes, network)
         except Exception as exc:  # recorded: the other methods are still measured
             failed[m] = f"{type(exc).__name__}: {exc}"
             say(f"{coll}: {m} failed: {failed[m]}")
             continue
-        total = time.perf_counter() - t0
+        total = watch.lap(m)
         results[m] = res
         seconds[m] = {**{k: float(v) for k, v in res.seconds.items()}, "total": total}
     idx = {n: t for t, n in enumerate(names)}
@@ -321,7 +321,7 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
     ]
     gt = GroundTruth.from_dataset(ds, names, exclude=lm_lines) if ds.gt_kind else None
     say(f"{coll}: evaluating {len(pairs)} pairs")
-    t0 = time.perf_counter()
+    watch.restart()
     evals = evaluate(
         results,
         [s.mesh for s in shapes],
@@ -335,13 +335,14 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
     )
     if maps_dir is not None:
         _save_maps(Path(maps_dir) / coll, ds, config, shapes, network, results)
+    watch.lap("eval")
     return {
         "n_shapes": len(names),
         "n_edges": len(edges),
         "n_pairs": len(pairs),
-        "seconds_bases": t_bases,
-        "seconds_init": t_init,
-        "seconds_eval": time.perf_counter() - t0,
+        "seconds_bases": watch.seconds["bases"],
+        "seconds_init": watch.seconds["init"],
+        "seconds_eval": watch.seconds["eval"],
         "methods": {m: _summary(evals[m], seconds[m], len(edges)) for m in results},
         "pairs": {m: _per_pair(evals[m], pair_ids, names) for m in results},
         "failed": failed,
