@@ -1,4 +1,5 @@
-"""Shared test helpers: generated meshes, map errors, and the real-data folder when present.
+"""Shared test helpers: generated meshes, map errors, the czo command in a subprocess, and the
+real-data folder when present.
 
 Markers (registered in ``pyproject.toml``; ``make test-fast`` deselects both):
 
@@ -10,6 +11,8 @@ Markers (registered in ``pyproject.toml``; ``make test-fast`` deselects both):
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +53,31 @@ def mean_error(coll: SyntheticCollection, i: int, j: int, p2p_ij: np.ndarray) ->
     (length ``n_i``) and the true images (unit-area shapes)."""
     v = coll.meshes[j].vertices
     return float(np.linalg.norm(v[p2p_ij] - v[coll.ground_truth(i, j)], axis=1).mean())
+
+
+def run_python(*args: object, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``python ARGS`` in a subprocess with one BLAS thread; stdout and stderr as text."""
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    return subprocess.run(
+        [sys.executable, *map(str, args)], capture_output=True, text=True, env=env, timeout=timeout
+    )
+
+
+def run_czo(*args: object, timeout: float = 300) -> subprocess.CompletedProcess:
+    """The ``czo`` command, ``python -m czo.cli ARGS``, in a subprocess (:func:`run_python`)."""
+    return run_python("-m", "czo.cli", *args, timeout=timeout)
+
+
+def assert_clean_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
+    """Exit status 1 and, warnings aside, one line ``czo: error: ...`` naming every needle;
+    no traceback."""
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if not ln.startswith("czo: warning: ")]
+    assert proc.returncode == 1, proc.stderr
+    assert len(errors) == 1 and errors[0].startswith("czo: error: "), proc.stderr
+    for needle in needles:
+        assert needle in errors[0], errors[0]
 
 
 @pytest.fixture(scope="session")

@@ -6,11 +6,8 @@ out for ``czo add`` and compared with a full re-run on all six.
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import matplotlib.image as mpimg
@@ -22,6 +19,7 @@ from czo.cli import main
 from czo.datasets.synthetic import make_collection, write_collection
 from czo.io.mapfiles import read_p2p, write_p2p
 from czo.io.results import read_result
+from tests.conftest import assert_clean_error, mean_error, run_czo
 
 pytestmark = pytest.mark.slow  # end to end: the czo command in subprocesses
 
@@ -30,27 +28,6 @@ N_OLD = 5  # shapes synchronised first; shape N_OLD is added later
 SCHEDULE = "10:40:5"
 SAMPLES = "500"
 NEW_LINKS = (0, 2, 3)
-
-
-def run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-    return subprocess.run(
-        [sys.executable, "-m", "czo.cli", *map(str, args)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=timeout,
-    )
-
-
-def assert_clean_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
-    """Exit status 1, one line ``czo: error: ...`` naming what is wrong, no traceback."""
-    assert proc.returncode == 1, proc.stderr
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("czo: error: "), proc.stderr
-    assert "Traceback" not in proc.stderr
-    for needle in needles:
-        assert needle in lines[0], lines[0]
 
 
 @pytest.fixture(scope="module")
@@ -92,17 +69,11 @@ def data(coll, tmp_path_factory):
     return root, maps, new_maps
 
 
-def mean_error(coll, i, j, p2p_ij) -> float:
-    """Mean Euclidean distance (unit-area shapes) of the images to the true images."""
-    v = coll.meshes[j].vertices
-    return float(np.linalg.norm(v[p2p_ij] - v[coll.ground_truth(i, j)], axis=1).mean())
-
-
 @pytest.fixture(scope="module")
 def synced(data, tmp_path_factory):
     root = data[0]
     out = tmp_path_factory.mktemp("out") / "result.npz"
-    proc = run(
+    proc = run_czo(
         "sync", root / "meshes_old", "--maps", root / "maps_old", "--map-base", 1,
         "--k", SCHEDULE, "--samples", SAMPLES, "--out", out,
     )  # fmt: skip
@@ -130,22 +101,22 @@ def test_export(coll, synced, tmp_path):
     a, b = coll.names[0], coll.names[3]
     n_a, n_b = coll.meshes[0].n_vertices, coll.meshes[3].n_vertices
     target = tmp_path / "ab.map"
-    proc = run("export", out, a, b, "--base", 1, "--out", target)
+    proc = run_czo("export", out, a, b, "--base", 1, "--out", target)
     assert proc.returncode == 0, proc.stderr
     lines = target.read_text().splitlines()
     assert len(lines) == n_a
     values = np.array(lines, dtype=np.int64)
     assert values.min() >= 1 and values.max() <= n_b
     np.testing.assert_array_equal(values - 1, result.p2p(0, 3))  # the file round trip
-    stdout = run("export", out, a, b)
+    stdout = run_czo("export", out, a, b)
     assert stdout.returncode == 0
     np.testing.assert_array_equal(np.array(stdout.stdout.split(), dtype=np.int64), values - 1)
-    proc = run("export", out, "--all", "--format", "npy", "--out", tmp_path / "all")
+    proc = run_czo("export", out, "--all", "--format", "npy", "--out", tmp_path / "all")
     assert proc.returncode == 0, proc.stderr
     files = sorted((tmp_path / "all").iterdir())
     assert len(files) == N_OLD * (N_OLD - 1)
     np.testing.assert_array_equal(read_p2p(tmp_path / "all" / f"{a}_{b}.npy", base=0), values - 1)
-    assert_clean_error(run("export", out, a, "nobody"), "unknown shape 'nobody'")
+    assert_clean_error(run_czo("export", out, a, "nobody"), "unknown shape 'nobody'")
 
 
 def assert_picture(path: Path, min_ink: float) -> None:
@@ -159,11 +130,11 @@ def test_show(coll, data, synced, tmp_path):
     _, out = synced
     root = data[0]
     png = tmp_path / "pair.png"
-    proc = run("show", out, coll.names[1], coll.names[2], "--png", png, "--texture", "checker")
+    proc = run_czo("show", out, coll.names[1], coll.names[2], "--png", png, "--texture", "checker")
     assert proc.returncode == 0, proc.stderr
     assert_picture(png, 0.3)  # two meshes fill most of the picture
     curves = tmp_path / "curves.png"
-    proc = run("show", out, "--curves", "--gt", root, "--png", curves)
+    proc = run_czo("show", out, "--curves", "--gt", root, "--png", curves)
     assert proc.returncode == 0, proc.stderr
     assert "mean geodesic error" in proc.stdout
     assert_picture(curves, 0.02)  # axes, grid and the curves
@@ -229,14 +200,14 @@ def test_show_refuses_a_changed_mesh(coll, data, synced, tmp_path):
         shutil.copy(root / "meshes" / f"{name}.off", moved)
     png = tmp_path / "x.png"
     a, b = coll.names[0], coll.names[1]
-    assert run("show", out, a, b, "--png", png, "--mesh-dir", moved).returncode == 0
+    assert run_czo("show", out, a, b, "--png", png, "--mesh-dir", moved).returncode == 0
     path = moved / f"{b}.off"
     text = path.read_text().splitlines()
     text[2] = "0.5 0.5 0.5"  # move the first vertex
     path.write_text("\n".join(text) + "\n")
-    assert_clean_error(run("show", out, a, b, "--png", png, "--mesh-dir", moved), "changed", b)
+    assert_clean_error(run_czo("show", out, a, b, "--png", png, "--mesh-dir", moved), "changed", b)
     path.unlink()
-    assert_clean_error(run("show", out, a, b, "--png", png, "--mesh-dir", moved), b)
+    assert_clean_error(run_czo("show", out, a, b, "--png", png, "--mesh-dir", moved), b)
 
 
 def _copy(src: Path, dst: Path) -> Path:
@@ -289,7 +260,7 @@ def test_bad_input_fails_cleanly(case, coll, data, tmp_path):
         needles = ("--map-base",)
     else:
         args += ["--map-base", "1"]
-    assert_clean_error(run(*args), *needles)
+    assert_clean_error(run_czo(*args), *needles)
     assert not (tmp_path / "r.npz").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
 
@@ -299,13 +270,13 @@ def test_add_is_close_to_a_full_rerun(coll, data, synced, tmp_path):
     root = data[0]
     new = N_OLD
     added = tmp_path / "added.npz"
-    proc = run(
+    proc = run_czo(
         "add", out, root / "meshes" / f"{coll.names[new]}.off", "--maps", root / "maps_new",
         "--map-base", 1, "--out", added,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     full = tmp_path / "full.npz"
-    proc = run(
+    proc = run_czo(
         "sync", root / "meshes", "--maps", root / "maps_all", "--map-base", 1,
         "--k", SCHEDULE, "--samples", SAMPLES, "--out", full,
     )  # fmt: skip
@@ -331,7 +302,7 @@ def test_add_is_close_to_a_full_rerun(coll, data, synced, tmp_path):
     )
     assert err_add < init
     assert err_add <= 1.25 * err_full + 0.005
-    proc = run(
+    proc = run_czo(
         "add", added, root / "meshes" / f"{coll.names[new]}.off", "--maps", root / "maps_new",
         "--map-base", 1,
     )  # fmt: skip
@@ -339,7 +310,7 @@ def test_add_is_close_to_a_full_rerun(coll, data, synced, tmp_path):
 
 
 def test_version_and_help(capsys):
-    proc = run("--version")  # through the installed module, as a user would
+    proc = run_czo("--version")  # through the installed module, as a user would
     assert proc.returncode == 0 and proc.stdout.strip() == f"czo {czo.__version__}"
     assert main(["--help"]) == 0
     text = capsys.readouterr().out
@@ -359,7 +330,7 @@ def test_landmark_initialisation(coll, data, tmp_path):
         lines = (root / "corres" / f"{name}.vts").read_text().splitlines()[:10]
         (landmarks / f"{name}.vts").write_text("\n".join(lines) + "\n")
     out = tmp_path / "lm.npz"
-    proc = run(
+    proc = run_czo(
         "sync", root / "meshes_old", "--landmarks", landmarks, "--landmark-base", 1,
         "--topology", "knn:2", "--k", SCHEDULE, "--samples", SAMPLES, "--out", out, "--quiet",
     )  # fmt: skip
@@ -374,7 +345,7 @@ def test_landmark_initialisation(coll, data, tmp_path):
 def test_zoomout_result(coll, data, tmp_path):
     root = data[0]
     out = tmp_path / "zo.npz"
-    proc = run(
+    proc = run_czo(
         "sync", root / "meshes_old", "--maps", root / "maps_old", "--map-base", 1,
         "--method", "zoomout", "--k", SCHEDULE, "--samples", SAMPLES, "--out", out,
     )  # fmt: skip
@@ -382,10 +353,10 @@ def test_zoomout_result(coll, data, tmp_path):
     result, meta = read_result(out)
     assert meta.method == "zoomout" and sorted(result.maps) == sorted(data[1])
     target = tmp_path / "m.npy"
-    assert run("export", out, coll.names[1], coll.names[2], "--out", target).returncode == 0
+    assert run_czo("export", out, coll.names[1], coll.names[2], "--out", target).returncode == 0
     np.testing.assert_array_equal(read_p2p(target, base=0), result.maps[(1, 2)])
     new_mesh = root / "meshes" / f"{coll.names[N_OLD]}.off"
-    proc = run("add", out, new_mesh, "--maps", root / "maps_new", "--map-base", 1)
+    proc = run_czo("add", out, new_mesh, "--maps", root / "maps_new", "--map-base", 1)
     assert_clean_error(proc, "zoomout")
 
 
@@ -395,7 +366,7 @@ def test_real_camel_collection(data_dir, tmp_path):
     if not camel.is_dir():
         pytest.skip(f"no camel_gallop in {data_dir}")
     out = tmp_path / "camel.npz"
-    proc = run(
+    proc = run_czo(
         "sync", camel / "meshes", "--maps", camel / "init_maps" / "given", "--map-base", 0,
         "--k", "20:50:10", "--samples", SAMPLES, "--out", out, "--quiet",
     )  # fmt: skip

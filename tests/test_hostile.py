@@ -11,12 +11,10 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
 import re
 import shutil
 import signal
 import subprocess
-import sys
 import textwrap
 import warnings
 from concurrent.futures import ThreadPoolExecutor
@@ -25,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import mean_error
 
 import czo
 from czo.cli import main
@@ -38,6 +35,7 @@ from czo.io.mapfiles import write_p2p
 from czo.io.meshes import load_mesh, save_off
 from czo.io.results import read_result
 from czo.methods import make_method
+from tests.conftest import assert_clean_error, mean_error, run_czo, run_python
 
 K = "6:12:3"
 K_FINAL = 12
@@ -529,17 +527,6 @@ def _snapshot(w: Path, rels: tuple[str, ...]) -> dict[str, bytes]:
     return out
 
 
-def _run(argv: list[str], timeout: float = 300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-    return subprocess.run(
-        [sys.executable, "-m", "czo.cli", *argv],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=timeout,
-    )
-
-
 def _run_here(argv: list[str]) -> subprocess.CompletedProcess:
     """``czo.cli.main(argv)`` in this process, captured like a subprocess run."""
     out, err = io.StringIO(), io.StringIO()
@@ -573,19 +560,8 @@ def cli_sub(data, tmp_path_factory):
     """The subprocess cases, run at once: ``{name: (case, w, needles, before, proc)}``."""
     prepared = _prepare(data, tmp_path_factory, True)
     with ThreadPoolExecutor(4) as pool:
-        procs = list(pool.map(_run, [p[4] for p in prepared.values()]))
+        procs = list(pool.map(lambda argv: run_czo(*argv), [p[4] for p in prepared.values()]))
     return {name: (*p[:4], proc) for (name, p), proc in zip(prepared.items(), procs, strict=True)}
-
-
-def assert_clean_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
-    """Exit status 1, one line ``czo: error: ...`` naming what is wrong, no traceback."""
-    assert "Traceback" not in proc.stderr, proc.stderr
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    errors = [ln for ln in lines if not ln.startswith("czo: warning: ")]
-    assert proc.returncode == 1, proc.stderr
-    assert len(errors) == 1 and errors[0].startswith("czo: error: "), proc.stderr
-    for needle in needles:
-        assert needle in errors[0], errors[0]
 
 
 @pytest.mark.parametrize(
@@ -642,14 +618,7 @@ def test_interrupted_sync_keeps_the_old_result(sig, where, rc, data, tmp_path):
     _copy_data(data, tmp_path)
     old = (tmp_path / "result.npz").read_bytes()
     argv = [*_sync_args(tmp_path, tmp_path / "result.npz"), "--cache", str(data / "cache")]
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-    proc = subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(_INJECT), sig, where, *argv],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-    )
+    proc = run_python("-c", textwrap.dedent(_INJECT), sig, where, *argv)
     assert proc.returncode == rc, proc.stderr
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
@@ -666,14 +635,7 @@ def test_interrupted_add_keeps_the_result_it_replaces(data, tmp_path):
     _new_maps(tmp_path)
     argv = [*_add(tmp_path, "--map-base", "0")[:-2], "--cache", str(data / "cache")]
     before = _snapshot(tmp_path, ("result.npz", "newmaps", "new.off"))
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-    proc = subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(_INJECT), "SIGTERM", "write", *argv],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-    )
+    proc = run_python("-c", textwrap.dedent(_INJECT), "SIGTERM", "write", *argv)
     assert proc.returncode == 143, proc.stderr
     assert proc.stderr.strip() == "czo: terminated by SIGTERM: no file was left half-written"
     assert _snapshot(tmp_path, ("result.npz", "newmaps", "new.off")) == before
@@ -787,7 +749,7 @@ def test_cli_sync_with_a_damaged_and_a_read_only_cache(data, tmp_path):
     readonly.chmod(0o555)
     for cache, needle in ((damaged, "recomputing and replacing"), (readonly, "without a cache")):
         out = tmp_path / f"{cache.name}.npz"
-        proc = _run([*_sync_args(data, out), "--cache", str(cache)])
+        proc = run_czo(*_sync_args(data, out), "--cache", str(cache))
         assert proc.returncode == 0, proc.stderr
         warns = proc.stderr.strip().splitlines()
         assert warns and all(ln.startswith("czo: warning: ") for ln in warns), proc.stderr

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import matplotlib.image as mpimg
@@ -15,6 +13,7 @@ from czo.errors import MapError
 from czo.geometry.mesh import Mesh
 from czo.viz import plot
 from czo.viz.colors import checker_colors, transfer_colors, vertex_colors
+from tests.conftest import run_python
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -233,7 +232,6 @@ def test_rendering_leaves_the_pyplot_backend_alone(tmp_path):
         "plot.render_meshes([m], [np.ones((3, 3)) / 2], sys.argv[2])\n"
         "assert 'matplotlib.pyplot' not in sys.modules\n"
     )
-    subprocess.run(
-        [sys.executable, "-c", code, str(REPO), str(tmp_path / "t.png")], check=True, timeout=60
-    )
+    proc = run_python("-c", code, REPO, tmp_path / "t.png", timeout=60)
+    assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "t.png").is_file()
