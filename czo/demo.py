@@ -31,8 +31,7 @@ from czo.datasets.synthetic import SyntheticCollection, make_collection, write_c
 from czo.evaluation.evaluate import GroundTruth, evaluate
 from czo.evaluation.summary import network_consistency
 from czo.geometry.shape import prepare_shapes
-from czo.io.folders import find_meshes, load_meshes, read_map_folder
-from czo.io.mapfiles import write_p2p
+from czo.io.folders import find_meshes, load_meshes, read_map_folder, write_map_folder
 from czo.io.results import ResultMeta, save_result
 from czo.maps.network import MapNetwork
 from czo.maps.result import InputMaps, MapResult
@@ -76,12 +75,6 @@ def demo_network(
     return maps, bad
 
 
-def _write_maps(maps: dict, names: Sequence[str], folder: Path) -> None:
-    folder.mkdir(parents=True, exist_ok=True)
-    for (i, j), p2p in maps.items():
-        write_p2p(folder / f"{names[i]}_{names[j]}.map", p2p, base=0)
-
-
 def run_demo(
     out: str | Path,
     *,
@@ -106,7 +99,7 @@ def run_demo(
     coll = make_collection(n_shapes, n_vertices, seed=seed)
     write_collection(coll, data)
     maps, bad = demo_network(coll, seed=seed)
-    _write_maps(maps, coll.names, data / "init_maps")
+    write_map_folder(data / "init_maps", maps.items(), coll.names)
     with open(data / "dataset.toml", "a", encoding="utf-8") as fh:
         fh.write('[init_maps.demo]\nfiles = "init_maps/{source}_{target}.map"\nbase = 0\n')
 

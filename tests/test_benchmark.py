@@ -8,7 +8,7 @@ import pytest
 from czo.datasets.synthetic import make_collection, write_collection
 from czo.evaluation.benchmark import BenchmarkConfig, run_benchmark
 from czo.evaluation.report import write_report
-from czo.io.mapfiles import write_p2p
+from czo.io.folders import write_map_folder
 
 pytestmark = pytest.mark.slow  # end to end: benchmark runs on a dataset folder
 
@@ -19,17 +19,13 @@ def dataset(tmp_path_factory):
     coll = make_collection(5, 1500, seed=2)
     write_collection(coll, root, n_template_points=400)
     rng = np.random.default_rng(0)
-    (root / "init").mkdir()
-    for i in range(5):
-        for j in range(5):
-            if i != j and (j - i) % 5 in (1, 2):
-                # One edge badly wrong; the others noisy.
-                m = (
-                    coll.rotated_map(i, j, 1.2)
-                    if (i, j) == (0, 1)
-                    else coll.noisy_map(i, j, 0.05, rng)
-                )
-                write_p2p(root / "init" / f"{coll.names[i]}_{coll.names[j]}.map", m, base=0)
+    edges = [(i, j) for i in range(5) for j in range(5) if i != j and (j - i) % 5 in (1, 2)]
+    # One edge badly wrong; the others noisy.
+    maps = {
+        e: coll.rotated_map(*e, 1.2) if e == (0, 1) else coll.noisy_map(*e, 0.05, rng)
+        for e in edges
+    }
+    write_map_folder(root / "init", maps.items(), coll.names)
     text = (root / "dataset.toml").read_text()
     text += '\n[init_maps.noisy]\nfiles = "init/{source}_{target}.map"\nbase = 0\n'
     (root / "dataset.toml").write_text(text)

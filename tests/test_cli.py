@@ -17,7 +17,8 @@ import pytest
 import czo
 from czo.cli import main
 from czo.datasets.synthetic import make_collection, write_collection
-from czo.io.mapfiles import read_p2p, write_p2p
+from czo.io.folders import write_map_folder
+from czo.io.mapfiles import read_p2p
 from czo.io.results import read_result
 from tests.conftest import assert_clean_error, mean_error, run_czo
 
@@ -63,9 +64,7 @@ def data(coll, tmp_path_factory):
         ("maps_new", new_maps),
         ("maps_all", {**maps, **new_maps}),
     ):
-        (root / folder).mkdir()
-        for (i, j), p2p in table.items():
-            write_p2p(root / folder / f"{names[i]}_{names[j]}.map", p2p, base=1)
+        write_map_folder(root / folder, table.items(), names, base=1)
     return root, maps, new_maps
 
 

@@ -31,6 +31,7 @@ from czo.errors import MapError, MeshError, NetworkError
 from czo.geometry.mesh import Mesh
 from czo.geometry.shape import Shape
 from czo.geometry.spectral import Basis, compute_basis
+from czo.io.folders import write_map_folder
 from czo.io.mapfiles import write_p2p
 from czo.io.meshes import load_mesh, save_off
 from czo.io.results import read_result
@@ -71,15 +72,15 @@ def data(coll, tmp_path_factory):
     for m in coll.meshes:
         save_off(root / "meshes" / f"{m.name}.off", m.vertices, m.faces)
     maps = _base_maps(coll)
-    for folder in ("maps0", "maps1_fit", "maps0_fit"):
-        (root / folder).mkdir()
-    for (i, j), p2p in maps.items():
-        name = f"{coll.names[i]}_{coll.names[j]}.map"
-        write_p2p(root / "maps0" / name, p2p, base=0)
-        # 1-based files without the value n, 0-based ones without 0: both readings fit.
-        last = coll.meshes[j].n_vertices - 1
-        write_p2p(root / "maps1_fit" / name, _avoid(p2p, last, coll.meshes[j]), base=1)
-        write_p2p(root / "maps0_fit" / name, _avoid(p2p, 0, coll.meshes[j]), base=0)
+    write_map_folder(root / "maps0", maps.items(), coll.names)
+    # 1-based files without the value n, 0-based ones without 0: both readings fit.
+    avoid_last = {
+        (i, j): _avoid(p, coll.meshes[j].n_vertices - 1, coll.meshes[j])
+        for (i, j), p in maps.items()
+    }
+    avoid_0 = {(i, j): _avoid(p, 0, coll.meshes[j]) for (i, j), p in maps.items()}
+    write_map_folder(root / "maps1_fit", avoid_last.items(), coll.names, base=1)
+    write_map_folder(root / "maps0_fit", avoid_0.items(), coll.names)
     rc = main([*_sync_args(root, root / "result.npz"), "--cache", str(root / "cache")])
     assert rc == 0
     return root

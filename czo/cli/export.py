@@ -14,6 +14,7 @@ from czo.cli.common import (
     progress_bar,
     shape_position,
 )
+from czo.io.folders import write_map_folder
 from czo.io.mapfiles import write_p2p
 from czo.io.results import read_result
 
@@ -29,13 +30,16 @@ def cmd_export(args: argparse.Namespace) -> int:
         if args.a is not None or not args.out:
             raise CLIError("export --all takes no shape names and needs --out DIR")
         fmt = args.format or "txt"
-        folder.mkdir(parents=True, exist_ok=True)
         n = len(meta.names)
         pairs = [(i, j) for i in range(n) for j in range(n) if i != j]
-        suffix = ".npy" if fmt == "npy" else ".map"
-        for i, j in progress_bar("export", len(pairs), args.quiet)(pairs):
-            p2p = map_of(result, i, j)
-            write_p2p(folder / f"{meta.names[i]}_{meta.names[j]}{suffix}", p2p, base=args.base)
+        bar = progress_bar("export", len(pairs), args.quiet)
+        write_map_folder(
+            folder,
+            ((e, map_of(result, *e)) for e in bar(pairs)),
+            meta.names,
+            base=args.base,
+            suffix=".npy" if fmt == "npy" else ".map",
+        )
         print(f"wrote {len(pairs)} maps ({args.base}-based {fmt}) to {folder}")
         return 0
     if args.a is None or args.b is None:

@@ -16,7 +16,7 @@ import numpy as np
 
 from czo.errors import InputError
 from czo.geometry.mesh import Mesh
-from czo.io.mapfiles import read_landmarks, read_p2p
+from czo.io.mapfiles import read_landmarks, read_p2p, write_p2p
 from czo.io.meshes import MESH_SUFFIXES, load_mesh
 
 MAP_SUFFIXES = (".map", ".npy")
@@ -180,6 +180,39 @@ def read_map_folder(
         i, j = index[s], index[t]
         maps[(i, j)] = read_p2p(path, base=base, source=meshes[i], target=meshes[j])
     return maps
+
+
+def write_map_folder(
+    folder: str | Path,
+    maps: Iterable[tuple[tuple[int, int], np.ndarray]],
+    names: Sequence[str],
+    *,
+    base: int = 0,
+    suffix: str = ".map",
+) -> int:
+    """Write maps as ``folder/{source}_{target}.map`` files, which :func:`read_map_folder` reads.
+
+    Parameters
+    ----------
+    folder : created if needed.
+    maps : ``((i, j), p2p_ij)`` pairs, ``p2p_ij`` int ``(n_i,)`` 0-based ``S_i -> S_j``,
+        ``i, j`` indices into ``names`` (a dict's ``items()``, or a generator that computes
+        each map when it is written).
+    names : the shape names.
+    base : index base written (0 or 1).
+    suffix : ``".map"`` (text) or ``".npy"`` (:func:`czo.io.mapfiles.write_p2p`).
+
+    Returns
+    -------
+    The number of files written, each atomically.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    count = 0
+    for (i, j), p2p in maps:
+        write_p2p(folder / f"{names[i]}_{names[j]}{suffix}", p2p, base=base)
+        count += 1
+    return count
 
 
 def read_landmark_folder(
