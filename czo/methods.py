@@ -11,7 +11,9 @@ name                    estimator                                       ignores
 ``"czo-iso"``           :class:`czo.sync.consistent.ConsistentZoomOut`,
                         ``iso=True`` (orthonormalised latent bases)
 ``"czo-iso-literal"``   :class:`czo.sync.consistent.ConsistentZoomOut`,
-                        ``iso=True, orthonormalize=False``
+                        ``iso=True, orthonormalize=False,``
+                        ``latent_truncation="canonical",``
+                        ``dense_last=False``
                         (Algorithm 1 as printed)
 ``"fn"``                :class:`czo.baselines.FunctionalMapNetwork`     ``k_init``,
                         (fixed ``k``, default 30)                       ``k_final``, ``step``,
@@ -117,8 +119,14 @@ METHODS: dict[str, MethodSpec] = {
     ),
     "czo-iso-literal": MethodSpec(
         ConsistentZoomOut,
-        fixed={"iso": True, "orthonormalize": False},
-        description="Consistent ZoomOut-iso exactly as Algorithm 1 (no orthonormalisation)",
+        fixed={
+            "iso": True,
+            "orthonormalize": False,
+            "latent_truncation": "canonical",
+            "dense_last": False,
+        },
+        description="Consistent ZoomOut-iso exactly as Algorithm 1 and Appendix D read "
+        "literally (no orthonormalisation, first 0.9 k columns of the full CCLB)",
     ),
     "fn": MethodSpec(
         FunctionalMapNetwork,

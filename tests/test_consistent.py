@@ -4,7 +4,7 @@ import pytest
 from czo.baselines import ICSM, FunctionalMapNetwork
 from czo.datasets.synthetic import make_collection
 from czo.evaluation.metrics import bijectivity_error, cycle_error
-from czo.geometry.shape import prepare_shapes
+from czo.geometry.shape import Shape, prepare_shapes
 from czo.maps.convert import fmap_from_p2p, pinv_mass
 from czo.maps.network import MapNetwork
 from czo.sync.consistent import ConsistentZoomOut, pairwise_czo, symmetrize
@@ -187,6 +187,36 @@ def test_same_seed_same_result(collection, refined):
     again = ConsistentZoomOut(iso=True, **SCHEDULE).fit(shapes, net)
     for a, b in zip(again.embeddings, results[True].embeddings, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_first_iteration_does_not_depend_on_the_samples(collection, refined):
+    # One dimension: the given dense maps are encoded on every vertex, so two sample sets
+    # give the same latent bases (a sample-dependent start flipped TOSCA_r centaur3 for
+    # some seeds).
+    _, shapes = collection
+    maps, _, _ = refined
+    other = [Shape(s.mesh, s.basis, np.sort(s.samples[::-1][:400])) for s in shapes]
+    fits = []
+    for sh in (shapes, other):
+        net = MapNetwork.from_shapes(sh, maps)
+        fits.append(ConsistentZoomOut(k_init=20, k_final=20, step=1).fit(sh, net))
+    for a, b in zip(*(f.cclb for f in fits), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-10)
+
+
+@pytest.mark.parametrize("dense_last", [True, False])
+def test_dense_last_encodes_the_last_dimension_from_dense_maps(collection, refined, dense_last):
+    # Two dimensions: with dense_last no step sees the samples, so two sample sets agree.
+    _, shapes = collection
+    maps, _, _ = refined
+    other = [Shape(s.mesh, s.basis, np.sort(s.samples[::-1][:400])) for s in shapes]
+    fits = []
+    for sh in (shapes, other):
+        net = MapNetwork.from_shapes(sh, maps)
+        czo = ConsistentZoomOut(k_init=20, k_final=25, step=5, dense_last=dense_last)
+        fits.append(czo.fit(sh, net))
+    gap = max(np.abs(a - b).max() for a, b in zip(*(f.cclb for f in fits), strict=True))
+    assert (gap < 1e-10) == dense_last
 
 
 def test_symmetrize_keeps_the_map_closer_to_identity():

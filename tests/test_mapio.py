@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import time
 from pathlib import Path
 
 import numpy as np
@@ -150,25 +149,16 @@ def test_landmarks_malformed(tmp_path, text, message):
         read_landmarks(write(tmp_path / "a.vts", text), base=0)
 
 
-def test_reading_5000_lines_is_fast(tmp_path):
+def test_reading_5000_lines_round_trips(tmp_path):
+    # Speed of the readers is measured by the benchmarks, never asserted here.
     rng = np.random.default_rng(0)
     p2p = rng.integers(0, 5000, 5000)
     path = tmp_path / "big.map"
     write_p2p(path, p2p, base=1)
     vts = tmp_path / "big.vts"
     vts.write_text("".join(f"{i} 0.1 0.2 0.3\n" for i in p2p))
-    best_map, best_vts = np.inf, np.inf
-    for _ in range(5):
-        t0 = time.perf_counter()
-        got = read_p2p(path, base=1, n_source=5000, n_target=5000)
-        t1 = time.perf_counter()
-        read_landmarks(vts, base=0, n_vertices=5000)
-        t2 = time.perf_counter()
-        best_map, best_vts = min(best_map, t1 - t0), min(best_vts, t2 - t1)
-    np.testing.assert_array_equal(got, p2p)
-    # Typically ~1 ms and ~4 ms; generous bounds for loaded machines.
-    assert best_map < 0.03
-    assert best_vts < 0.06
+    np.testing.assert_array_equal(read_p2p(path, base=1, n_source=5000, n_target=5000), p2p)
+    np.testing.assert_array_equal(read_landmarks(vts, base=0, n_vertices=5000), p2p)
 
 
 def test_write_leaves_no_temporary_on_failure(tmp_path, monkeypatch):

@@ -114,6 +114,47 @@ def test_canonicalisation_diagonalises_E_and_cclb_truncates():
     assert out[0].shape == (10, 9)
 
 
+def _noisy_network(n=8, k=10, noise=0.3, seed=7):
+    Y, fmaps = consistent_network(n=n, k=k, seed=seed)
+    rng = np.random.default_rng(seed)
+    fmaps = {e: C + noise * rng.standard_normal(C.shape) for e, C in fmaps.items()}
+    evals = [np.sort(rng.random(k)) * 50 for _ in range(n)]
+    return fmaps, dict.fromkeys(fmaps, 1.0), evals
+
+
+def test_consistent_truncation_spans_the_most_consistent_directions():
+    # Reference: the m smallest eigenvectors of W by a dense solver of its own.
+    n, k, m = 8, 10, 9
+    fmaps, w, evals = _noisy_network(n, k)
+    W = latent_block_matrix(fmaps, w, n, k)
+    ref = np.linalg.eigh(W)[1][:, :m]
+    out = np.vstack(cclb(fmaps, w, evals, k, fraction=0.9, truncation="consistent"))
+    assert out.shape == (n * k, m)
+    cosines = np.linalg.svd(ref.T @ out / np.sqrt(n), compute_uv=False)
+    assert cosines.min() > 1 - 1e-9
+    # ... canonicalised among themselves: E is diagonal with ascending entries.
+    Ys = [out[i * k : (i + 1) * k] for i in range(n)]
+    E = sum(Yi.T @ (lam[:, None] * Yi) for Yi, lam in zip(Ys, evals, strict=True))
+    assert np.abs(E - np.diag(np.diag(E))).max() < 1e-8 * np.abs(E).max()
+    assert np.all(np.diff(np.diag(E)) >= -1e-9)
+
+
+def test_canonical_truncation_keeps_the_lowest_canonical_columns_of_all_k():
+    n, k, m = 8, 10, 9
+    fmaps, w, evals = _noisy_network(n, k)
+    full = canonicalize(latent_bases(fmaps, w, n, k), evals)
+    out = cclb(fmaps, w, evals, k, fraction=0.9, truncation="canonical")
+    for a, b in zip(out, full, strict=True):
+        np.testing.assert_allclose(a, b[:, :m], atol=1e-12)
+    # On a noisy network the two readings keep different subspaces.
+    W = latent_block_matrix(fmaps, w, n, k)
+    ref = np.linalg.eigh(W)[1][:, :m]
+    cosines = np.linalg.svd(ref.T @ np.vstack(out) / np.sqrt(n), compute_uv=False)
+    assert cosines.min() < 0.999
+    with pytest.raises(ValueError, match="truncation"):
+        cclb(fmaps, w, evals, k, truncation="first")
+
+
 @pytest.mark.parametrize("sparse", [False, True])
 def test_block_matrix_matches_objective(sparse):
     _, fmaps = consistent_network(n=4, k=5, seed=1)

@@ -39,7 +39,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from czo.geometry.shape import Shape
-from czo.maps.convert import fmap_from_p2p
+from czo.maps.convert import fmap_from_p2p, pinv_mass
 from czo.maps.knn import mutual_nearest_neighbors
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.parallel import run_tasks
@@ -60,6 +60,12 @@ class ConsistentZoomOut:
         near-isometric collections, 30 -> 80 step 2 for heterogeneous ones).
     iso : CZO-iso (step 1 of Algorithm 1) when True, plain CZO when False.
     latent_fraction : fraction of the CCLB kept (paper: 0.9).
+    latent_truncation : ``"consistent"`` (default): the CCLB of the ``floor(0.9 k)`` most
+        consistent latent directions; ``"canonical"``: the first ``floor(0.9 k)`` columns
+        of the CCLB of all ``k`` (:func:`czo.sync.latent.cclb`).
+    dense_last : encode the last dimension from dense maps (Eq. 5 on every vertex at the
+        previous dimension) instead of sample maps, as pyFM 1.3.1 does; costs one dense
+        nearest-neighbour search per pair of shapes with an edge.
     orthonormalize : replace each ``Y_i`` by its polar factor (``Y_i^T Y_i = I``, as in
         the proof of Theorem 5.1) before the nearest-neighbour step.  ``None`` (default):
         on for CZO-iso, off for CZO.  ``False`` with ``iso=True`` is Algorithm 1 as printed.
@@ -86,6 +92,8 @@ class ConsistentZoomOut:
         step: int = 5,
         iso: bool = True,
         latent_fraction: float = 0.9,
+        latent_truncation: str = "consistent",
+        dense_last: bool = True,
         orthonormalize: bool | None = None,
         weighting: str = "voting",
         max_cycles_per_edge: int | None = 50,
@@ -97,11 +105,17 @@ class ConsistentZoomOut:
         self.ks = dimension_schedule(k_init, k_final, step)
         if not 0 < latent_fraction <= 1:
             raise ValueError(f"latent_fraction must be in (0, 1], got {latent_fraction}")
+        if latent_truncation not in ("consistent", "canonical"):
+            raise ValueError(
+                f"latent_truncation must be 'consistent' or 'canonical', got {latent_truncation!r}"
+            )
         if weighting not in ("voting", "uniform"):
             raise ValueError(f"weighting must be 'voting' or 'uniform', got {weighting!r}")
         self.k_init, self.k_final, self.step = k_init, k_final, step
         self.iso = iso
         self.latent_fraction = latent_fraction
+        self.latent_truncation = latent_truncation
+        self.dense_last = bool(dense_last)
         self.orthonormalize = iso if orthonormalize is None else bool(orthonormalize)
         self.weighting = weighting
         self.max_cycles_per_edge = max_cycles_per_edge
@@ -117,6 +131,8 @@ class ConsistentZoomOut:
             "step": self.step,
             "iso": self.iso,
             "latent_fraction": self.latent_fraction,
+            "latent_truncation": self.latent_truncation,
+            "dense_last": self.dense_last,
             "orthonormalize": self.orthonormalize,
             "weighting": self.weighting,
             "max_cycles_per_edge": self.max_cycles_per_edge,
@@ -135,19 +151,22 @@ class ConsistentZoomOut:
         edges = network.edges
         if self.iso:
             edges = sorted(set(edges) | {(j, i) for i, j in edges})
-        # T_ij on the samples of S_i (vertices of S_j): first the given maps, then Eq. (5).
-        p2p_samples = {(i, j): network.maps[(i, j)][shapes[i].samples] for (i, j) in network.edges}
+        # T_ij on the samples of S_i (vertices of S_j) from Eq. (5) of the previous dimension;
+        # the given maps, and with dense_last the maps before the last dimension, are dense.
+        p2p_samples: dict[tuple[int, int], np.ndarray] = {}
+        dense: Mapping[tuple[int, int], np.ndarray] | None = network.maps
         history: list[IterationRecord] = []
         ks = self.progress(self.ks) if self.progress is not None else self.ks
         Ys: list[np.ndarray] = []
         for t, k in enumerate(ks):
             watch = Stopwatch()
-            pinvs = [sample_pinv(s, k) for s in shapes]
             # Eq. (1): C_ji from T_ij, stored under the functional direction (j, i).
-            fmaps = {
-                (j, i): fmap_from_p2p(p2p, shapes[j].basis.evecs[:, :k], pinvs[i])
-                for (i, j), p2p in p2p_samples.items()
-            }
+            fmaps = (
+                _encode_dense(shapes, dense, k)
+                if dense is not None
+                else _encode_samples(shapes, p2p_samples, k)
+            )
+            dense = None
             watch.lap("encode")
             if self.iso:
                 fmaps = symmetrize(fmaps)
@@ -165,12 +184,17 @@ class ConsistentZoomOut:
                 [s.basis.evals for s in shapes],
                 k,
                 fraction=self.latent_fraction,
+                truncation=self.latent_truncation,
                 dense_max=self.dense_max,
             )
             if self.orthonormalize:
                 Ys = [orthonormalize_columns(Y) for Y in Ys]
             watch.lap("cclb")
-            if t + 1 < len(self.ks):
+            if t + 2 == len(self.ks) and self.dense_last:
+                emb = [s.basis.evecs[:, :k] @ Y for s, Y in zip(shapes, Ys, strict=True)]
+                dense = _sample_maps(emb, edges, self.executor)
+                watch.lap("p2p")
+            elif t + 1 < len(self.ks):
                 emb = [s.basis.evecs[s.samples, :k] @ Y for s, Y in zip(shapes, Ys, strict=True)]
                 p2p_samples = {
                     (i, j): shapes[j].samples[m]
@@ -189,6 +213,35 @@ class ConsistentZoomOut:
             history=history,
             params=self.get_params(),
         )
+
+
+def _encode_dense(
+    shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.ndarray], k: int
+) -> dict[tuple[int, int], np.ndarray]:
+    """Eq. (1) on every vertex for dense maps ``{(i, j): p2p_ij}``: ``{(j, i): C_ji}``,
+    each ``(k, k)``, with the mass-weighted pseudo-inverse.
+
+    The first dimension encodes the given maps this way: a start that depended on the
+    farthest-point samples made some collections converge to a partly flipped shape for
+    some sample seeds (docs/benchmarks.md).
+    """
+    pinvs = [pinv_mass(s.basis.evecs[:, :k], s.basis.mass) for s in shapes]
+    return {
+        (j, i): fmap_from_p2p(p2p, shapes[j].basis.evecs[:, :k], pinvs[i])
+        for (i, j), p2p in maps.items()
+    }
+
+
+def _encode_samples(
+    shapes: Sequence[Shape], p2p_samples: Mapping[tuple[int, int], np.ndarray], k: int
+) -> dict[tuple[int, int], np.ndarray]:
+    """Eq. (1) by least squares on the samples: ``{(j, i): C_ji}`` from ``T_ij`` on the
+    samples of ``S_i`` (vertices of ``S_j``)."""
+    pinvs = [sample_pinv(s, k) for s in shapes]
+    return {
+        (j, i): fmap_from_p2p(p2p, shapes[j].basis.evecs[:, :k], pinvs[i])
+        for (i, j), p2p in p2p_samples.items()
+    }
 
 
 class _PairNN:

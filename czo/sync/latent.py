@@ -214,13 +214,36 @@ def cclb(
     k: int,
     *,
     fraction: float = 0.9,
+    truncation: str = "consistent",
     dense_max: int = 2000,
 ) -> list[np.ndarray]:
-    """CCLB truncated to its first ``floor(fraction * k)`` columns: per shape ``(k, m)``."""
+    """CCLB of ``m = floor(fraction * k)`` latent functions: per shape ``(k, m)``.
+
+    Parameters
+    ----------
+    fmaps : ``{(i, j): C_ij}``, each ``(k, k)``, carrying functions of ``S_i`` to ``S_j``.
+    weights : ``{(i, j): omega_ij}``.
+    evals : per shape the Laplacian eigenvalues, at least ``k`` of them.
+    k : functional map dimension.
+    fraction : share of latent functions kept (paper: 0.9).
+    truncation : which ``m`` functions the paper's "first ``floor(0.9 k)`` CCLB" are.
+        ``"consistent"`` (default): the latent bases of the ``m`` smallest eigenvalues of
+        ``W`` (the most consistent directions of the network), canonicalised among
+        themselves.  ``"canonical"``: all ``k`` latent bases canonicalised, then the ``m``
+        of lowest limit-shape frequency, which mixes the least consistent directions of the
+        network into them.  Both have canonical columns ordered by ascending limit-shape
+        eigenvalue; which is better and by how much: docs/benchmarks.md.
+    dense_max : largest ``n k`` solved with dense ``eigh``.
+    """
+    if truncation not in ("consistent", "canonical"):
+        raise ValueError(f"truncation must be 'consistent' or 'canonical', got {truncation!r}")
     n = len(evals)
-    Ys = latent_bases(fmaps, weights, n, k, dense_max=dense_max)
-    Ys = canonicalize(Ys, [lam[:k] for lam in evals])
     m = max(1, int(np.floor(fraction * k)))
+    lams = [lam[:k] for lam in evals]
+    if truncation == "consistent":
+        Ys = latent_bases(fmaps, weights, n, k, m, dense_max=dense_max)
+        return canonicalize(Ys, lams)
+    Ys = canonicalize(latent_bases(fmaps, weights, n, k, dense_max=dense_max), lams)
     return [Y[:, :m] for Y in Ys]
 
 
