@@ -189,33 +189,31 @@ def test_same_seed_same_result(collection, refined):
         np.testing.assert_array_equal(a, b)
 
 
+def latent_gap_between_two_sample_sets(collection, maps, **params) -> float:
+    """Largest difference of the CCLB fitted with the shapes' samples and with others."""
+    _, shapes = collection
+    other = [Shape(s.mesh, s.basis, np.sort(s.samples[::-1][:400])) for s in shapes]
+    fits = [
+        ConsistentZoomOut(**params).fit(sh, MapNetwork.from_shapes(sh, maps))
+        for sh in (shapes, other)
+    ]
+    return max(np.abs(a - b).max() for a, b in zip(*(f.cclb for f in fits), strict=True))
+
+
 def test_the_first_iteration_does_not_depend_on_the_samples(collection, refined):
     # One dimension: the given dense maps are encoded on every vertex, so two sample sets
     # give the same latent bases (a sample-dependent start flipped TOSCA_r centaur3 for
     # some seeds).
-    _, shapes = collection
-    maps, _, _ = refined
-    other = [Shape(s.mesh, s.basis, np.sort(s.samples[::-1][:400])) for s in shapes]
-    fits = []
-    for sh in (shapes, other):
-        net = MapNetwork.from_shapes(sh, maps)
-        fits.append(ConsistentZoomOut(k_init=20, k_final=20, step=1).fit(sh, net))
-    for a, b in zip(*(f.cclb for f in fits), strict=True):
-        np.testing.assert_allclose(a, b, atol=1e-10)
+    gap = latent_gap_between_two_sample_sets(collection, refined[0], k_init=20, k_final=20)
+    assert gap < 1e-10
 
 
 @pytest.mark.parametrize("dense_last", [True, False])
 def test_dense_last_encodes_the_last_dimension_from_dense_maps(collection, refined, dense_last):
     # Two dimensions: with dense_last no step sees the samples, so two sample sets agree.
-    _, shapes = collection
-    maps, _, _ = refined
-    other = [Shape(s.mesh, s.basis, np.sort(s.samples[::-1][:400])) for s in shapes]
-    fits = []
-    for sh in (shapes, other):
-        net = MapNetwork.from_shapes(sh, maps)
-        czo = ConsistentZoomOut(k_init=20, k_final=25, step=5, dense_last=dense_last)
-        fits.append(czo.fit(sh, net))
-    gap = max(np.abs(a - b).max() for a, b in zip(*(f.cclb for f in fits), strict=True))
+    gap = latent_gap_between_two_sample_sets(
+        collection, refined[0], k_init=20, k_final=25, step=5, dense_last=dense_last
+    )
     assert (gap < 1e-10) == dense_last
 
 

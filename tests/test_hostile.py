@@ -797,11 +797,24 @@ def _czo() -> czo.ConsistentZoomOut:
     return czo.ConsistentZoomOut(k_init=6, k_final=K_FINAL, step=3)
 
 
-def network_error(coll, res, pairs) -> float:
+def network_error(coll, res, pairs, meshes=None) -> float:
     """Mean error of ``res`` on ``pairs`` on the collection's own vertices (loose pieces,
-    appended last, left out)."""
+    appended last, left out).  An image on a loose piece of ``meshes[j]`` (whose basis rows
+    copy its nearest vertex of the main surface, an exact tie in Eq. 5) counts as that
+    vertex."""
+    from scipy.spatial import cKDTree
+
     n = [m.n_vertices for m in coll.meshes]
-    return float(np.mean([mean_error(coll, i, j, res.p2p(i, j)[: n[i]]) for i, j in pairs]))
+    errs = []
+    for i, j in pairs:
+        img = res.p2p(i, j)[: n[i]]
+        loose = img >= n[j]
+        if loose.any():
+            tree = cKDTree(meshes[j].vertices[: n[j]])
+            img = img.copy()
+            img[loose] = tree.query(meshes[j].vertices[img[loose]])[1]
+        errs.append(mean_error(coll, i, j, img))
+    return float(np.mean(errs))
 
 
 METHODS = ["czo-iso", "czo", "zoomout", "fn", "icsm", "icp", "fn+zoomout"]
@@ -1013,7 +1026,8 @@ def test_loose_pieces_follow_the_main_surface(coll, shapes, network):
     net = czo.MapNetwork.from_shapes(pieces, maps)
     res = _czo().fit(pieces, net)
     clean = _czo().fit(shapes, network)
-    err, ref = network_error(coll, res, network.edges), network_error(coll, clean, network.edges)
+    err = network_error(coll, res, network.edges, meshes)
+    ref = network_error(coll, clean, network.edges)
     assert err < 1.1 * ref, (err, ref)
     # A vertex of a loose piece goes where its nearest vertex of the main surface goes.
     n1 = coll.meshes[1].n_vertices
