@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast bench bench-full lint format clean
+.PHONY: demo test test-fast bench bench-full bench-scale lint format clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -25,6 +25,9 @@ bench: $(STAMP)
 
 bench-full: $(STAMP)
 	$(BIN)/python -m czo.evaluation.suite --out bench_out --full
+
+bench-scale: $(STAMP)
+	$(BIN)/python bench/bench_scale.py --out bench_out
 
 lint: $(STAMP)
 	$(BIN)/ruff check czo tests bench

@@ -2,11 +2,12 @@
 
 * ``executor`` -- where independent tasks run (one per edge, shape or pair): a
   :class:`concurrent.futures.Executor`, default ``None`` = a thread pool over
-  :func:`n_cores` (one task runs inline).  Every API that runs such tasks takes it
-  (estimators of :mod:`czo.methods`, :func:`czo.geometry.shape.prepare_shapes`,
-  :func:`czo.initial_maps.network.init_network`), and runs them through :func:`run_tasks`,
-  which limits BLAS to one thread per task so that pools never stack.  A Dask cluster works
-  through ``dask.distributed.Client(...).get_executor()``.
+  :func:`n_cores` (one task runs inline), or a ``dask.distributed.Client`` (any object
+  with ``scatter``, ``submit`` and ``gather``; :mod:`czo.cluster`).  Every API that runs
+  such tasks takes it (estimators of :mod:`czo.methods`,
+  :func:`czo.geometry.shape.prepare_shapes`, :func:`czo.initial_maps.network.init_network`),
+  and runs them through :func:`run_tasks` or a :class:`Runner`, with BLAS limited to one
+  thread per task so that pools never stack.
 * ``n_jobs`` -- threads inside ONE nearest-neighbour search
   (:func:`czo.maps.knn.nearest_neighbors` and the functions that end in one, e.g.
   :func:`czo.maps.convert.p2p_from_fmap`, :func:`czo.sync.zoomout.zoomout`,
@@ -14,37 +15,116 @@
   search; code that runs as a task passes 1.
 
 The command line's ``--jobs N`` sets both: a pool of ``N`` threads and ``n_jobs=N``.
+
+Two ways to run tasks: :func:`run_tasks` (``fn(item)`` for every item, in order) and a
+:class:`Runner` (:func:`runner_for`), a task graph whose arguments may be handles to data
+already where the tasks run.  :class:`LocalRunner` passes arrays by reference;
+:class:`czo.cluster.DaskRunner` scatters each shape's data to the cluster once and keeps
+task results on the workers, so a per-edge task receives only its two shapes' data.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import Executor, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
+from typing import Any, Protocol
 
 from threadpoolctl import threadpool_limits
 
+__all__ = ["Runner", "LocalRunner", "runner_for", "is_dask_client", "iter_tasks", "run_tasks"]
+__all__ += ["n_cores"]
 
-def iter_tasks(fn: Callable, items: Sequence, executor: Executor | None = None) -> Iterator:
+
+class Runner(Protocol):
+    """Where tasks run.  Handles returned by ``put`` and ``submit`` may be passed as arguments
+    of later ``submit`` calls; ``gather`` turns handles into values, in order; ``wait`` blocks
+    until tasks are done, leaving their results where they are."""
+
+    def put(self, values: Sequence[Any]) -> list[Any]: ...
+
+    def submit(self, fn: Callable, *args: Any) -> Any: ...
+
+    def gather(self, handles: Sequence[Any]) -> list[Any]: ...
+
+    def wait(self, handles: Sequence[Any]) -> None: ...
+
+
+class LocalRunner:
+    """Tasks in a ``concurrent.futures.Executor`` (default: a thread pool over the cores).
+
+    Data stays where it is (``put`` is the identity).  A task's handle arguments are resolved
+    before it is submitted, so tasks never wait on each other inside the pool.  Use as a
+    context manager: BLAS is limited to one thread (process-wide) inside it, and a pool it
+    created is shut down on exit.
+    """
+
+    def __init__(self, executor: Executor | None = None) -> None:
+        self._own = executor is None
+        self.executor = ThreadPoolExecutor(n_cores()) if executor is None else executor
+
+    def __enter__(self) -> LocalRunner:
+        self._blas = threadpool_limits(1)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._own:
+            self.executor.shutdown()
+        self._blas.restore_original_limits()
+
+    def put(self, values: Sequence[Any]) -> list[Any]:
+        return list(values)
+
+    def submit(self, fn: Callable, *args: Any) -> Future:
+        args = tuple(a.result() if isinstance(a, Future) else a for a in args)
+        return self.executor.submit(fn, *args)
+
+    def gather(self, handles: Sequence[Any]) -> list[Any]:
+        return [h.result() if isinstance(h, Future) else h for h in handles]
+
+    def wait(self, handles: Sequence[Any]) -> None:
+        self.gather(handles)
+
+
+def is_dask_client(executor: object) -> bool:
+    """Whether ``executor`` looks like a ``dask.distributed.Client`` (duck-typed)."""
+    return all(callable(getattr(executor, a, None)) for a in ("scatter", "submit", "gather"))
+
+
+def runner_for(executor: Executor | Any | None) -> LocalRunner | Runner:
+    """A :class:`Runner` for an executor, a Dask client, or ``None`` (a local thread pool).
+
+    The result is a context manager."""
+    if is_dask_client(executor):
+        from czo.cluster import DaskRunner
+
+        return DaskRunner(executor)
+    return LocalRunner(executor)
+
+
+def iter_tasks(fn: Callable, items: Sequence, executor: Executor | Any | None = None) -> Iterator:
     """Yield ``fn(item)`` in order, computed in ``executor`` (default: a thread pool).
 
     BLAS is limited to one thread per task while the tasks run, so the pools never stack.
-    Any :class:`concurrent.futures.Executor` works, e.g. ``dask.distributed.Client(...)
-    .get_executor()`` for a cluster.
+    ``executor`` may be any :class:`concurrent.futures.Executor` or a
+    ``dask.distributed.Client`` (then ``fn`` is shipped with every task: keep it small).
     """
     items = list(items)
     if executor is None and len(items) <= 1:
         yield from (fn(x) for x in items)
         return
     with threadpool_limits(1):
-        if executor is None:
+        if is_dask_client(executor):
+            with runner_for(executor) as run:
+                yield from run.gather([run.submit(fn, x) for x in items])
+        elif executor is None:
             with ThreadPoolExecutor(n_cores()) as pool:
                 yield from pool.map(fn, items)
         else:
             yield from executor.map(fn, items)
 
 
-def run_tasks(fn: Callable, items: Sequence, executor: Executor | None = None) -> list:
+def run_tasks(fn: Callable, items: Sequence, executor: Executor | Any | None = None) -> list:
     """``list(iter_tasks(...))``."""
     return list(iter_tasks(fn, items, executor))
 

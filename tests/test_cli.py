@@ -320,6 +320,22 @@ def test_version_and_help(capsys):
     assert "required" in capsys.readouterr().err
 
 
+def test_sync_on_a_local_dask_cluster_is_bit_identical(data, synced, tmp_path):
+    pytest.importorskip("distributed")
+    root = data[0]
+    out = tmp_path / "dask.npz"
+    proc = run_czo(
+        "sync", root / "meshes_old", "--maps", root / "maps_old", "--map-base", 1,
+        "--k", SCHEDULE, "--samples", SAMPLES, "--out", out, "--scheduler", "local:2",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    got, ref = read_result(out)[0], read_result(synced[1])[0]
+    for a, b in zip(got.embeddings, ref.embeddings, strict=True):
+        np.testing.assert_array_equal(a, b)
+    bad = run_czo("sync", root / "meshes_old", "--out", tmp_path / "x.npz", "--scheduler", "local:0")
+    assert_clean_error(bad, "--scheduler local:0", "N >= 1")
+
+
 def test_landmark_initialisation(coll, data, tmp_path):
     root = data[0]
     landmarks = tmp_path / "landmarks"

@@ -1,3 +1,5 @@
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 from scipy.stats import ortho_group
@@ -7,7 +9,15 @@ from czo.sync.latent import (
     cclb,
     latent_bases,
     latent_block_matrix,
+    latent_eigenvectors,
     orthonormalize_columns,
+)
+from czo.sync.latent_solver import (
+    LatentOperator,
+    RowBlocks,
+    TwoLevelPreconditioner,
+    lobpcg_smallest,
+    tree_clusters,
 )
 from czo.sync.voting import three_cycles, voting_weights
 
@@ -65,39 +75,95 @@ def test_latent_bases_of_a_consistent_network():
     np.testing.assert_allclose(stacked.T @ stacked, n * np.eye(k), atol=1e-9)
     for (i, j), C in fmaps.items():
         np.testing.assert_allclose(C @ Ys[i], Ys[j], atol=1e-8)
-    # The large-network solvers: dense Cholesky + LOBPCG, and sparse shift-invert Lanczos.
-    for other in (
-        latent_bases(fmaps, w, n, k, dense_max=0),
-        latent_bases(fmaps, w, n, k, dense_max=0, chol_max=0),
-    ):
-        s = np.vstack(other)
-        np.testing.assert_allclose(s.T @ s, n * np.eye(k), atol=1e-8)
-        for (i, j), C in fmaps.items():
-            np.testing.assert_allclose(C @ other[i], other[j], atol=1e-6)
+    # Unit vectors carried along a spanning tree are consistent latent bases here.
+    bounds = np.array([0, n])
+    op = LatentOperator(fmaps, w, n, k, bounds)
+    carried = TwoLevelPreconditioner(op, fmaps, w, coarse_max=2 * k).transported(np.arange(k))
+    for (i, j), C in fmaps.items():
+        np.testing.assert_allclose(C @ carried[i], carried[j], atol=1e-10)
+    # The large-network solver (block LOBPCG), at a tight tolerance.
+    other = latent_bases(fmaps, w, n, k, dense_max=0, tol=1e-10)
+    s = np.vstack(other)
+    np.testing.assert_allclose(s.T @ s, n * np.eye(k), atol=1e-8)
+    for (i, j), C in fmaps.items():
+        np.testing.assert_allclose(C @ other[i], other[j], atol=1e-8)
 
 
-@pytest.mark.slow
-def test_large_network_solver_matches_dense_eigh_on_a_noisy_network():
-    # Sparse noisy network (ring + chords): no clean spectral gap, as on real data.
-    n, k = 30, 12
-    Y, _ = consistent_network(n=n, k=k, seed=3)
-    rng = np.random.default_rng(4)
+def noisy_network(n=30, k=12, seed=3):
+    """Sparse noisy network (ring + chords): no clean spectral gap, as on real data."""
+    Y, _ = consistent_network(n=n, k=k, seed=seed)
+    rng = np.random.default_rng(seed + 1)
     pairs = {(i, (i + 1) % n) for i in range(n)} | {(i, (i + 7) % n) for i in range(0, n, 2)}
     fmaps = {}
     for i, j in pairs:
         C = Y[j] @ Y[i].T + 0.3 * rng.standard_normal((k, k))
         fmaps[(i, j)], fmaps[(j, i)] = C, C.T + 0.1 * rng.standard_normal((k, k))
     w = {e: float(rng.uniform(0.2, 1.0)) for e in fmaps}
+    return fmaps, w
+
+
+@pytest.mark.slow
+def test_large_network_solver_matches_dense_eigh_on_a_noisy_network():
+    n, k = 30, 12
+    fmaps, w = noisy_network(n, k)
     W = latent_block_matrix(fmaps, w, n, k)
     vals = np.linalg.eigvalsh(W)
     for m in (k, 9):
         ref = np.vstack(latent_bases(fmaps, w, n, k, m))
-        big = np.vstack(latent_bases(fmaps, w, n, k, m, dense_max=0))
+        big = np.vstack(latent_bases(fmaps, w, n, k, m, dense_max=0, tol=1e-10))
         np.testing.assert_allclose(big.T @ big, n * np.eye(m), atol=1e-8)
         # Same objective (the m smallest eigenvalues) and the same subspace.
         np.testing.assert_allclose(np.trace(big.T @ W @ big) / n, vals[:m].sum(), rtol=1e-9)
         cosines = np.linalg.svd(ref.T @ big / n, compute_uv=False)
         assert cosines.min() > 1 - 1e-9
+
+
+def test_warm_start_from_a_smaller_dimension_gives_the_same_eigenvectors():
+    # The k = 10 solution, padded with zero rows, starts the k = 12 solve (as in CZO).
+    n, k = 30, 12
+    fmaps, w = noisy_network(n, k)
+    small = latent_eigenvectors(
+        {e: C[:10, :10] for e, C in fmaps.items()}, w, n, 10, dense_max=0, tol=1e-10
+    )
+    assert small.vectors.shape[:2] == (n, 10) and small.vectors.shape[2] > 10  # extra vectors
+    cold = latent_eigenvectors(fmaps, w, n, k, dense_max=0, tol=1e-10)
+    warm = latent_eigenvectors(fmaps, w, n, k, dense_max=0, tol=1e-10, start=small)
+    vals = np.linalg.eigvalsh(latent_block_matrix(fmaps, w, n, k))
+    for sol in (cold, warm):
+        np.testing.assert_allclose(sol.values[:k], vals[:k], rtol=1e-9)
+    a, b = (np.vstack(s.bases()) for s in (cold, warm))
+    assert np.linalg.svd(a.T @ b / n, compute_uv=False).min() > 1 - 1e-9
+
+
+def test_two_level_preconditioner_with_clusters_matches_dense_eigh():
+    # coarse_max = 5 k: the spanning tree is cut into clusters of >= 6 shapes.
+    n, k = 30, 12
+    fmaps, w = noisy_network(n, k)
+    cluster, parent, order = tree_clusters(n, w, 6)
+    sizes = np.bincount(cluster)
+    assert sizes.sum() == n and (sizes[1:] >= 6).all() and len(sizes) >= 3
+    position = np.argsort(order)
+    for v in range(n):  # a spanning tree along edges of the network, parents first
+        if parent[v] >= 0:
+            assert position[parent[v]] < position[v] and (parent[v], v) in fmaps
+    roots = [v for v in range(n) if parent[v] < 0 or cluster[parent[v]] != cluster[v]]
+    assert sorted(cluster[roots]) == list(range(len(sizes)))  # clusters hang together
+    bounds = np.array([0, 11, 30])
+    with ThreadPoolExecutor(2) as pool:
+        op = LatentOperator(fmaps, w, n, k, bounds, pool)
+        W = latent_block_matrix(fmaps, w, n, k)
+        X = np.random.default_rng(0).standard_normal((n * k, 5))
+        np.testing.assert_allclose(op(X), W @ X, atol=1e-12)
+        precond = TwoLevelPreconditioner(op, fmaps, w, coarse_max=5 * k)
+        assert precond.n_clusters == len(np.bincount(tree_clusters(n, w, 6)[0]))
+        X0 = np.random.default_rng(1).standard_normal((n * k, k + 4))
+        vals, vecs, its = lobpcg_smallest(
+            op, X0, k, precond, RowBlocks(k * bounds, pool), tol=1e-10 * op.scale
+        )
+    ref_vals, ref = np.linalg.eigh(W)
+    np.testing.assert_allclose(vals[:k], ref_vals[:k], rtol=1e-9)
+    assert np.linalg.svd(ref[:, :k].T @ vecs[:, :k], compute_uv=False).min() > 1 - 1e-9
+    assert 0 < its < 300
 
 
 def test_canonicalisation_diagonalises_E_and_cclb_truncates():

@@ -4,9 +4,11 @@ file and print a summary of the input and output networks."""
 from __future__ import annotations
 
 import argparse
-from concurrent.futures import ThreadPoolExecutor
-from contextlib import nullcontext
+from collections.abc import Iterator
+from concurrent.futures import Executor, ThreadPoolExecutor
+from contextlib import ExitStack, contextmanager, nullcontext
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -53,14 +55,33 @@ def cmd_sync(args: argparse.Namespace) -> int:
             raise CLIError(f"{option}: folder not found: {folder}")
     if args.jobs is not None and args.jobs < 1:
         raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
+    if args.scheduler is not None:
+        if args.jobs is not None:
+            raise CLIError("--jobs sets a local thread pool: not with --scheduler")
+        with _dask_client(args.scheduler) as client:
+            return _sync(args, schedule, client)
     with ThreadPoolExecutor(args.jobs) if args.jobs else nullcontext() as executor:
         return _sync(args, schedule, executor)
+
+
+@contextmanager
+def _dask_client(scheduler: str) -> Iterator[Any]:
+    """:func:`czo.cluster.dask_client`, with a missing Dask, a bad ``local:N`` or an
+    unreachable scheduler reported as a :class:`CLIError`."""
+    from czo.cluster import dask_client
+
+    with ExitStack() as stack:
+        try:
+            client = stack.enter_context(dask_client(scheduler))
+        except (ImportError, ValueError, OSError) as exc:
+            raise CLIError(f"--scheduler {scheduler}: {exc}") from None
+        yield client
 
 
 def _sync(
     args: argparse.Namespace,
     schedule: tuple[int, int, int],
-    executor: ThreadPoolExecutor | None,
+    executor: Executor | Any | None,
 ) -> int:
     out = Path(args.out)
     init = "maps" if args.maps else "landmarks" if args.landmarks else "auto"
@@ -207,6 +228,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--samples", type=int, default=1000, help="samples per shape (1000)")
     p.add_argument("--jobs", type=int, help="worker threads (default: all cores)")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS|local:N",
+        help="run the per-shape and per-edge work on a Dask cluster: a scheduler address "
+        "(tcp://host:8786) or scheduler file (.json), or local:N for N local worker processes",
+    )
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
     p.add_argument("--cache", metavar="DIR", help="eigenbasis cache ($CZO_CACHE or ~/.cache/czo)")
     p.add_argument(

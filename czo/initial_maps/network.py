@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from concurrent.futures import Executor
-from functools import partial
 
 import numpy as np
 
@@ -21,7 +20,7 @@ from czo.initial_maps.features import (
     shape_features,
 )
 from czo.initial_maps.rigid import init_rigid
-from czo.parallel import run_tasks
+from czo.parallel import runner_for
 
 
 def init_network(
@@ -42,7 +41,7 @@ def init_network(
 
     Per-shape features (descriptors, operators) are computed once per shape,
     then one functional map is solved per edge.  Shapes and edges are tasks of ``executor``
-    (:func:`czo.parallel.run_tasks`: BLAS limited to one thread per task, never nested pools).
+    (:class:`czo.parallel.Runner`: BLAS limited to one thread per task, never nested pools).
 
     Parameters
     ----------
@@ -52,7 +51,8 @@ def init_network(
         (:func:`init_from_landmarks`) or ``"rigid"`` (:func:`init_rigid`).
     landmarks : per shape ``(L,)`` vertex ids, consistently ordered (``"landmarks"`` only).
     executor : a :class:`concurrent.futures.Executor` for the per-shape and per-edge tasks
-        (default: a thread pool over the cores).
+        (default: a thread pool over the cores), or a ``dask.distributed.Client``
+        (:mod:`czo.cluster`: each shape is sent once, its features stay on the cluster).
     k, n_descriptors, w_lap, w_orient, w_comm : as in :func:`init_automatic`.
 
     Returns
@@ -70,38 +70,40 @@ def init_network(
         raise ValueError(f"method 'landmarks' needs one landmark array per shape ({n})")
     if method != "rigid" and len(bases) != n:
         raise ValueError(f"got {len(bases)} bases for {n} meshes")
-    if method == "rigid":
-        maps = run_tasks(partial(_rigid_edge, meshes), edges, executor)
-        return dict(zip(edges, maps, strict=True))
-    used = sorted({s for e in edges for s in e})
-    lms = landmarks if method == "landmarks" else None
-    features = partial(_features, meshes, bases, lms, k, n_descriptors)
-    feats = dict(zip(used, run_tasks(features, used, executor), strict=True))
-    weights = {"w_lap": w_lap, "w_orient": w_orient, "w_comm": w_comm}
-    maps = run_tasks(partial(_edge_map, feats, weights), edges, executor)
+    with runner_for(executor) as run:
+        if method == "rigid":
+            parts = run.put(list(meshes))
+            maps = run.gather([run.submit(init_rigid, parts[i], parts[j]) for i, j in edges])
+            return dict(zip(edges, maps, strict=True))
+        # One task per shape, whose features stay where they were computed (a Dask worker),
+        # then one task per edge that receives just its two shapes' features.
+        used = sorted({s for e in edges for s in e})
+        feats = {
+            s: run.submit(
+                _features,
+                meshes[s],
+                bases[s],
+                None if method != "landmarks" else landmarks[s],
+                k,
+                n_descriptors,
+            )
+            for s in used
+        }
+        weights = {"w_lap": w_lap, "w_orient": w_orient, "w_comm": w_comm}
+        maps = run.gather([run.submit(_edge_map, feats[i], feats[j], weights) for i, j in edges])
     return dict(zip(edges, maps, strict=True))
 
 
 # Module-level tasks, so that any executor (processes, Dask) can pickle them.
 
 
-def _rigid_edge(meshes: Sequence[Mesh], edge: tuple[int, int]) -> np.ndarray:
-    return init_rigid(meshes[edge[0]], meshes[edge[1]])
-
-
 def _features(
-    meshes: Sequence[Mesh],
-    bases: Sequence[Basis],
-    landmarks: Sequence[np.ndarray] | None,
-    k: int,
-    n_descriptors: int,
-    s: int,
+    mesh: Mesh, basis: Basis, landmarks: np.ndarray | None, k: int, n_descriptors: int
 ) -> ShapeFeatures:
-    lms = None if landmarks is None else landmarks[s]
-    return shape_features(meshes[s], bases[s], k=k, n_descriptors=n_descriptors, landmarks=lms)
+    return shape_features(mesh, basis, k=k, n_descriptors=n_descriptors, landmarks=landmarks)
 
 
 def _edge_map(
-    feats: dict[int, ShapeFeatures], weights: dict[str, float], edge: tuple[int, int]
+    feat_i: ShapeFeatures, feat_j: ShapeFeatures, weights: dict[str, float]
 ) -> np.ndarray:
-    return _p2p_from_features(feats[edge[0]], feats[edge[1]], 1, **weights)
+    return _p2p_from_features(feat_i, feat_j, 1, **weights)

@@ -34,17 +34,24 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Executor
+from functools import partial
+from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from czo.geometry.shape import Shape
-from czo.maps.convert import fmap_from_p2p, pinv_mass
 from czo.maps.knn import mutual_nearest_neighbors
 from czo.maps.network import MapNetwork, check_fit_inputs
-from czo.parallel import run_tasks
-from czo.sync.encode import sample_pinv
-from czo.sync.latent import cclb, orthonormalize_columns
+from czo.parallel import Runner, runner_for
+from czo.sync.encode import SampledBasis, basis_pinv, basis_pinv_mass, embed, encode_edge
+from czo.sync.latent import (
+    DEFAULT_TOL,
+    LatentEigenvectors,
+    canonicalize,
+    latent_eigenvectors,
+    orthonormalize_columns,
+)
 from czo.sync.result import CZOResult, IterationRecord
 from czo.sync.voting import voting_weights
 from czo.sync.zoomout import dimension_schedule
@@ -71,10 +78,16 @@ class ConsistentZoomOut:
         on for CZO-iso, off for CZO.  ``False`` with ``iso=True`` is Algorithm 1 as printed.
     weighting : ``"voting"`` (paper) or ``"uniform"`` (all weights 1).
     max_cycles_per_edge : bound on the 3-cycles sampled per edge for voting (``None``: all).
-    dense_max : largest ``n k`` for a dense eigensolver in the latent basis step.
+    dense_max : largest ``n k`` for the exact (dense) eigensolver in the latent basis step;
+        larger networks use the iterative solver of :mod:`czo.sync.latent`, warm-started from
+        the previous dimension.
+    latent_tol : residual tolerance of that iterative solver
+        (:data:`czo.sync.latent.DEFAULT_TOL`, calibrated on the maps).
     seed : seed of cycle sampling.
-    executor : a :class:`concurrent.futures.Executor` for the per-edge work (default: a
-        thread pool over the cores, BLAS at one thread per task).
+    executor : where the per-shape and per-edge work runs: a
+        :class:`concurrent.futures.Executor` (default: a thread pool over the cores, BLAS at
+        one thread per task) or a ``dask.distributed.Client`` (each shape's basis is sent to
+        the cluster once; :mod:`czo.cluster`).  The maps do not depend on it.
     progress : optional wrapper ``progress(iterable)`` (e.g. ``tqdm``) over the dimensions.
 
     Examples
@@ -98,6 +111,7 @@ class ConsistentZoomOut:
         weighting: str = "voting",
         max_cycles_per_edge: int | None = 50,
         dense_max: int = 2000,
+        latent_tol: float = DEFAULT_TOL,
         seed: int = 0,
         executor: Executor | None = None,
         progress: Callable[[Iterable], Iterable] | None = None,
@@ -120,6 +134,7 @@ class ConsistentZoomOut:
         self.weighting = weighting
         self.max_cycles_per_edge = max_cycles_per_edge
         self.dense_max = dense_max
+        self.latent_tol = latent_tol
         self.seed = seed
         self.executor = executor
         self.progress = progress
@@ -136,6 +151,8 @@ class ConsistentZoomOut:
             "orthonormalize": self.orthonormalize,
             "weighting": self.weighting,
             "max_cycles_per_edge": self.max_cycles_per_edge,
+            "dense_max": self.dense_max,
+            "latent_tol": self.latent_tol,
             "seed": self.seed,
         }
 
@@ -148,25 +165,56 @@ class ConsistentZoomOut:
 
     def _fit(self, shapes: Sequence[Shape], network: MapNetwork) -> CZOResult:
         check_fit_inputs(shapes, network, self.k_final, type(self).__name__, connected=True)
+        with runner_for(self.executor) as run:
+            return self._iterate(shapes, network, run)
+
+    def _iterate(self, shapes: Sequence[Shape], network: MapNetwork, run: Runner) -> CZOResult:
+        """Algorithm 1.  Per-shape and per-edge work runs in ``run``, where each shape's
+        basis is put once; only functional maps come back and latent bases go out."""
         edges = network.edges
         if self.iso:
             edges = sorted(set(edges) | {(j, i) for i, j in edges})
-        # T_ij on the samples of S_i (vertices of S_j) from Eq. (5) of the previous dimension;
-        # the given maps, and with dense_last the maps before the last dimension, are dense.
-        p2p_samples: dict[tuple[int, int], np.ndarray] = {}
-        dense: Mapping[tuple[int, int], np.ndarray] | None = network.maps
+        pairs = sorted({(min(i, j), max(i, j)) for i, j in edges})
+        data = run.put([SampledBasis.of(s, self.k_final) for s in shapes])
+        # The maps to encode: the given dense maps first, then the maps of each pair by
+        # Eq. (5) of the previous dimension (handles, where they were computed), on the
+        # samples, or with dense_last before the last dimension on every vertex.
+        nn: dict[tuple[int, int], Any] = {}
+        on_vertices = True
         history: list[IterationRecord] = []
         ks = self.progress(self.ks) if self.progress is not None else self.ks
         Ys: list[np.ndarray] = []
+        latent: LatentEigenvectors | None = None
         for t, k in enumerate(ks):
             watch = Stopwatch()
-            # Eq. (1): C_ji from T_ij, stored under the functional direction (j, i).
-            fmaps = (
-                _encode_dense(shapes, dense, k)
-                if dense is not None
-                else _encode_samples(shapes, p2p_samples, k)
-            )
-            dense = None
+            # Eq. (1): C_ji from T_ij, stored under the functional direction (j, i).  On every
+            # vertex with the mass-weighted pseudo-inverse: a start that depended on the
+            # farthest-point samples made some collections converge to a partly flipped
+            # shape for some sample seeds (docs/benchmarks.md).
+            pinv = basis_pinv_mass if on_vertices else basis_pinv
+            pinvs = [run.submit(pinv, d, k) for d in data]
+            if t == 0:
+                keys = network.edges
+                tasks = [
+                    run.submit(encode_edge, pinvs[i], data[j], network.maps[(i, j)], k)
+                    for i, j in keys
+                ]
+            else:
+                keys = edges
+                tasks = [
+                    run.submit(
+                        _encode_from_pair,
+                        pinvs[i],
+                        data[j],
+                        nn[(min(i, j), max(i, j))],
+                        int(i > j),
+                        on_vertices,
+                        k,
+                    )
+                    for i, j in keys
+                ]
+            fmaps = {(j, i): C for (i, j), C in zip(keys, run.gather(tasks), strict=True)}
+            del pinvs, tasks
             watch.lap("encode")
             if self.iso:
                 fmaps = symmetrize(fmaps)
@@ -178,94 +226,75 @@ class ConsistentZoomOut:
             else:
                 weights = dict.fromkeys(fmaps, 1.0)
             watch.lap("voting")
-            Ys = cclb(
-                fmaps,
-                weights,
-                [s.basis.evals for s in shapes],
-                k,
-                fraction=self.latent_fraction,
-                truncation=self.latent_truncation,
-                dense_max=self.dense_max,
-            )
+            Ys, latent = self._latent_bases(fmaps, weights, shapes, k, latent)
+            del fmaps
             if self.orthonormalize:
                 Ys = [orthonormalize_columns(Y) for Y in Ys]
             watch.lap("cclb")
-            if t + 2 == len(self.ks) and self.dense_last:
-                emb = [s.basis.evecs[:, :k] @ Y for s, Y in zip(shapes, Ys, strict=True)]
-                dense = _sample_maps(emb, edges, self.executor)
-                watch.lap("p2p")
-            elif t + 1 < len(self.ks):
-                emb = [s.basis.evecs[s.samples, :k] @ Y for s, Y in zip(shapes, Ys, strict=True)]
-                p2p_samples = {
-                    (i, j): shapes[j].samples[m]
-                    for (i, j), m in _sample_maps(emb, edges, self.executor).items()
+            if t + 1 < len(self.ks):
+                on_vertices = self.dense_last and t + 2 == len(self.ks)
+                part = partial(embed, dense=on_vertices)
+                emb = [run.submit(part, d, Y) for d, Y in zip(data, Ys, strict=True)]
+                nn = {
+                    (i, j): run.submit(mutual_nearest_neighbors, emb[i], emb[j]) for i, j in pairs
                 }
+                # Wait, so that the stage is timed; the maps stay where they were computed.
+                run.wait(list(nn.values()))
+                del emb
                 watch.lap("p2p")
             # Weights are computed on the functional edges (j, i); recorded point-wise.
             pointwise = {(i, j): w for (j, i), w in weights.items()}
             history.append(IterationRecord(k, pointwise, watch.seconds))
-        k = self.ks[-1]
-        embeddings = [s.basis.evecs[:, :k] @ Y for s, Y in zip(shapes, Ys, strict=True)]
+        full = partial(embed, dense=True)
+        dense = [run.submit(full, d, Y) for d, Y in zip(data, Ys, strict=True)]
         return CZOResult(
             names=[s.name for s in shapes],
-            embeddings=embeddings,
+            embeddings=run.gather(dense),
             cclb=Ys,
             history=history,
             params=self.get_params(),
         )
 
-
-def _encode_dense(
-    shapes: Sequence[Shape], maps: Mapping[tuple[int, int], np.ndarray], k: int
-) -> dict[tuple[int, int], np.ndarray]:
-    """Eq. (1) on every vertex for dense maps ``{(i, j): p2p_ij}``: ``{(j, i): C_ji}``,
-    each ``(k, k)``, with the mass-weighted pseudo-inverse.
-
-    The first dimension encodes the given maps this way: a start that depended on the
-    farthest-point samples made some collections converge to a partly flipped shape for
-    some sample seeds (docs/benchmarks.md).
-    """
-    pinvs = [pinv_mass(s.basis.evecs[:, :k], s.basis.mass) for s in shapes]
-    return {
-        (j, i): fmap_from_p2p(p2p, shapes[j].basis.evecs[:, :k], pinvs[i])
-        for (i, j), p2p in maps.items()
-    }
-
-
-def _encode_samples(
-    shapes: Sequence[Shape], p2p_samples: Mapping[tuple[int, int], np.ndarray], k: int
-) -> dict[tuple[int, int], np.ndarray]:
-    """Eq. (1) by least squares on the samples: ``{(j, i): C_ji}`` from ``T_ij`` on the
-    samples of ``S_i`` (vertices of ``S_j``)."""
-    pinvs = [sample_pinv(s, k) for s in shapes]
-    return {
-        (j, i): fmap_from_p2p(p2p, shapes[j].basis.evecs[:, :k], pinvs[i])
-        for (i, j), p2p in p2p_samples.items()
-    }
+    def _latent_bases(
+        self,
+        fmaps: Mapping[tuple[int, int], np.ndarray],
+        weights: Mapping[tuple[int, int], float],
+        shapes: Sequence[Shape],
+        k: int,
+        start: LatentEigenvectors | None,
+    ) -> tuple[list[np.ndarray], LatentEigenvectors]:
+        """:func:`czo.sync.latent.cclb` warm-started from ``start`` (the previous dimension's
+        eigenvectors, extra ones included): per shape ``(k, floor(fraction k))``, and the
+        eigenvectors for the next dimension."""
+        m = max(1, int(np.floor(self.latent_fraction * k)))
+        consistent = self.latent_truncation == "consistent"
+        latent = latent_eigenvectors(
+            fmaps,
+            weights,
+            len(shapes),
+            k,
+            m if consistent else k,
+            dense_max=self.dense_max,
+            tol=self.latent_tol,
+            start=start,
+        )
+        Ys = canonicalize(latent.bases(), [s.basis.evals[:k] for s in shapes])
+        return (Ys if consistent else [Y[:, :m] for Y in Ys]), latent
 
 
-class _PairNN:
-    """Picklable task: the sample maps of one shape pair, both directions from one GEMM."""
-
-    def __init__(self, emb: list[np.ndarray]) -> None:
-        self.emb = emb
-
-    def __call__(self, pair: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        i, j = pair
-        return mutual_nearest_neighbors(self.emb[i], self.emb[j])
-
-
-def _sample_maps(emb, edges, executor) -> dict[tuple[int, int], np.ndarray]:
-    """Eq. (5) on the samples for every directed edge, one task per unordered pair."""
-    edge_set = set(edges)
-    pairs = sorted({(min(i, j), max(i, j)) for i, j in edges})
-    out = {}
-    for (i, j), (ij, ji) in zip(pairs, run_tasks(_PairNN(emb), pairs, executor), strict=True):
-        if (i, j) in edge_set:
-            out[(i, j)] = ij
-        if (j, i) in edge_set:
-            out[(j, i)] = ji
-    return out
+def _encode_from_pair(
+    pinv_i: np.ndarray,
+    target: SampledBasis,
+    pair_maps: tuple[np.ndarray, np.ndarray],
+    side: int,
+    on_vertices: bool,
+    k: int,
+) -> np.ndarray:
+    """:func:`encode_edge` with the images given by the maps of the pair ``(a, b)``, ``a < b``
+    (:func:`mutual_nearest_neighbors`; ``side`` 0 for ``a -> b``, 1 for ``b -> a``), between
+    all vertices or between the samples."""
+    images = pair_maps[side] if on_vertices else target.samples[pair_maps[side]]
+    return encode_edge(pinv_i, target, images, k)
 
 
 def symmetrize(fmaps: Mapping[tuple[int, int], np.ndarray]) -> dict[tuple[int, int], np.ndarray]:

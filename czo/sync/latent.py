@@ -8,27 +8,46 @@ objective gives ``tr(Y^T W Y)`` with the block matrix ``W`` (``nk x nk``)::
     W_ij = -(omega_ij C_ij^T + omega_ji C_ji)          (i != j)
 
 which is Eq. (12) when the edge set and weights are symmetric.  ``Y`` is ``sqrt(n)`` times
-the eigenvectors of the ``m`` smallest eigenvalues: dense ``eigh`` up to ``nk <= dense_max``,
-LOBPCG preconditioned by a dense Cholesky factor up to ``chol_max``, shift-invert Lanczos
-(``eigsh``) on a sparse LU factor beyond.  The canonicalisation of [HAGO19] diagonalises
-``E = sum_i Y_i^T Lambda_i Y_i`` (``E U = U Lambda``) and returns ``Y_i U``, columns
-ordered by ascending ``Lambda``.
+the eigenvectors of the ``m`` smallest eigenvalues: dense ``eigh`` (exact) up to
+``nk <= dense_max``; beyond, block LOBPCG on products with the blocks of ``W`` and a
+two-level preconditioner (:mod:`czo.sync.latent_solver`), linear in the size of the network
+and warm-started from the previous dimension's solution (:func:`latent_eigenvectors`).  The
+canonicalisation of [HAGO19] diagonalises ``E = sum_i Y_i^T Lambda_i Y_i`` (``E U = U
+Lambda``) and returns ``Y_i U``, columns ordered by ascending ``Lambda``.
+
+Tolerance of the iterative solver (``tol``, residual ``||W x - theta x||`` relative to the
+mean diagonal entry of ``W``): calibrated on the maps, see :data:`DEFAULT_TOL`.
 """
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from threadpoolctl import threadpool_limits
 
 from czo.parallel import n_cores
+from czo.sync.latent_solver import (
+    LatentOperator,
+    RowBlocks,
+    TwoLevelPreconditioner,
+    lobpcg_smallest,
+)
 
-__all__ = ["latent_block_matrix", "latent_bases", "canonicalize", "cclb", "orthonormalize_columns"]
+__all__ = [
+    "DEFAULT_TOL",
+    "LatentEigenvectors",
+    "latent_block_matrix",
+    "latent_eigenvectors",
+    "latent_bases",
+    "canonicalize",
+    "cclb",
+    "orthonormalize_columns",
+]
 
 
 def _blocks(fmaps, weights, n_shapes: int, k: int):
@@ -76,29 +95,87 @@ def _dense(diag: np.ndarray, off: Mapping[tuple[int, int], np.ndarray]) -> np.nd
     return W
 
 
-class _BlockProduct:
-    """``X -> W X`` from the blocks: one batched GEMM over the edges instead of a sparse
-    product (measured at ``N = 10^4``, 110 columns, one thread: 0.14 s for CSR, 0.06 s here)."""
+DEFAULT_TOL = 1e-4
+"""Residual tolerance of the iterative latent solver, relative to the mean diagonal of ``W``."""
 
-    def __init__(self, diag: np.ndarray, off: Mapping[tuple[int, int], np.ndarray]) -> None:
-        self.diag = diag
-        n_shapes, k, _ = diag.shape
-        pairs = sorted(off)
-        self.cols = np.array([j for _, j in pairs], dtype=np.int64)
-        self.blocks = np.stack([off[e] for e in pairs])
-        rows = np.array([i for i, _ in pairs], dtype=np.int64)
-        self.scatter = sp.csr_matrix(
-            (np.ones(len(pairs)), (rows, np.arange(len(pairs)))), shape=(n_shapes, len(pairs))
-        )
 
-    def __call__(self, X: np.ndarray) -> np.ndarray:
-        X = np.asarray(X)
-        n_shapes, k, _ = self.diag.shape
-        X3 = X.reshape(n_shapes, k, -1)
-        out = np.matmul(self.diag, X3)
-        prod = np.matmul(self.blocks, X3[self.cols])
-        out += (self.scatter @ prod.reshape(len(prod), -1)).reshape(out.shape)
-        return out.reshape(X.shape)
+@dataclass(frozen=True, eq=False)
+class LatentEigenvectors:
+    """Smallest eigenpairs of ``W``.
+
+    Attributes
+    ----------
+    values : ``(p,)`` ascending eigenvalues (``p >= m``: the iterative solver keeps extra
+        vectors, which also warm-start the next solve).
+    vectors : ``(n, k, p)`` orthonormal eigenvectors (as ``(n k, p)``), block ``i`` on shape ``i``.
+    m : number of wanted eigenpairs (the first ``m`` columns).
+    iterations : LOBPCG iterations (0 for the dense solver).
+    """
+
+    values: np.ndarray
+    vectors: np.ndarray
+    m: int
+    iterations: int = 0
+
+    def bases(self) -> list[np.ndarray]:
+        """Latent bases ``Y_i = sqrt(n) X_i``, per shape ``(k, m)``, ``sum_i Y_i^T Y_i = n I``."""
+        n = self.vectors.shape[0]
+        return list(np.sqrt(n) * self.vectors[:, :, : self.m])
+
+
+def latent_eigenvectors(
+    fmaps: Mapping[tuple[int, int], np.ndarray],
+    weights: Mapping[tuple[int, int], float],
+    n_shapes: int,
+    k: int,
+    m: int | None = None,
+    *,
+    dense_max: int = 2000,
+    tol: float = DEFAULT_TOL,
+    start: LatentEigenvectors | None = None,
+    n_threads: int | None = None,
+) -> LatentEigenvectors:
+    """The ``m`` smallest eigenpairs of ``W`` (module docstring).
+
+    Parameters
+    ----------
+    fmaps : ``{(i, j): C_ij}``, each ``(k, k)``, carrying functions of ``S_i`` to ``S_j``.
+    weights : ``{(i, j): omega_ij}``.
+    m : number of eigenpairs (default ``k``).
+    dense_max : largest ``n k`` solved exactly with dense ``eigh``.
+    tol : residual tolerance of the iterative solver, relative to the mean diagonal of ``W``.
+    start : a previous solution (same shapes, dimension ``<= k``): its first ``m`` vectors,
+        padded with zero rows for the new dimensions, start LOBPCG; the other wanted columns
+        start as unit vectors carried along a spanning tree of the network.
+    n_threads : threads for the iterative solver (default: the cores), one BLAS thread each.
+    """
+    m = k if m is None else m
+    N = n_shapes * k
+    if N <= dense_max:
+        W = latent_block_matrix(fmaps, weights, n_shapes, k)
+        vals, vecs = sla.eigh(W, subset_by_index=[0, m - 1], driver="evr")
+        return LatentEigenvectors(vals, vecs.reshape(n_shapes, k, m), m)
+    p = min(N, m + max(8, m // 10))
+    threads = n_threads or n_cores()
+    shape_bounds = np.linspace(0, n_shapes, min(threads, n_shapes) + 1).round().astype(np.int64)
+    with ThreadPoolExecutor(threads) as pool, threadpool_limits(1):
+        op = LatentOperator(fmaps, weights, n_shapes, k, shape_bounds, pool)
+        precond = TwoLevelPreconditioner(op, fmaps, weights)
+        # Start: the previous solution's vectors, extra ones included (zero rows for the new
+        # dimensions), then unit vectors of the dimensions no start vector covers carried
+        # along the spanning tree (the latent functions of a consistent network), then random.
+        X0 = np.random.default_rng(0).standard_normal((n_shapes, k, p))
+        k0 = q = 0
+        if start is not None and start.vectors.shape[0] == n_shapes:
+            k0 = min(start.vectors.shape[1], k)
+            q = min(start.vectors.shape[2], p - min(m, k - k0))
+            X0[:, :, :q] = 0.0
+            X0[:, :k0, :q] = start.vectors[:, :k0, :q]
+        new = np.arange(k0, k)[: max(m - q, min(m, k - k0))]
+        X0[:, :, q : q + len(new)] = precond.transported(new)
+        rows = RowBlocks(k * shape_bounds, pool)
+        vals, X, its = lobpcg_smallest(op, X0.reshape(N, p), m, precond, rows, tol=tol * op.scale)
+    return LatentEigenvectors(vals, X.reshape(n_shapes, k, -1), m, its)
 
 
 def latent_bases(
@@ -109,7 +186,7 @@ def latent_bases(
     m: int | None = None,
     *,
     dense_max: int = 2000,
-    chol_max: int = 16000,
+    tol: float = DEFAULT_TOL,
 ) -> list[np.ndarray]:
     """Solve Eq. (6): latent bases ``Y_i`` of shape ``(k, m)`` with ``sum_i Y_i^T Y_i = n I``.
 
@@ -118,76 +195,10 @@ def latent_bases(
     fmaps : ``{(i, j): C_ij}``, each ``(k, k)``, carrying functions of ``S_i`` to ``S_j``.
     weights : ``{(i, j): omega_ij}``.
     m : number of latent functions (default ``k``).
-    dense_max : largest ``n k`` solved with dense ``eigh``.
-    chol_max : largest ``n k`` solved by LOBPCG preconditioned with a dense Cholesky factor
-        (memory ``8 (n k)^2`` bytes: 2 GB at 16,000); beyond it sparse shift-invert ``eigsh``.
+    dense_max : largest ``n k`` solved exactly with dense ``eigh``; beyond, the iterative
+        solver of :func:`latent_eigenvectors` with tolerance ``tol``.
     """
-    m = k if m is None else m
-    N = n_shapes * k
-    if N <= dense_max:
-        W = latent_block_matrix(fmaps, weights, n_shapes, k)
-        _, vecs = sla.eigh(W, subset_by_index=[0, m - 1], driver="evr")
-        return _split(np.sqrt(n_shapes) * vecs, n_shapes, k)
-    # Shift-invert Lanczos: W is PSD with eigenvalues near 0 for a consistent network, so
-    # W + eps I is positive definite and its inverse has the wanted eigenvalues on top.
-    v0 = np.random.default_rng(0).standard_normal(N)
-    # Large factorisations are one big BLAS call each: use every core for them, even when
-    # the caller limited BLAS to one thread for its many small products.
-    with threadpool_limits(n_cores()):
-        if N <= chol_max:
-            vals, vecs = _chol_lobpcg(fmaps, weights, n_shapes, k, m, v0)
-        else:
-            W = latent_block_matrix(fmaps, weights, n_shapes, k, sparse=True)
-            scale = float(abs(W.diagonal()).mean()) or 1.0
-            vals, vecs = spla.eigsh(W.tocsc(), k=m, sigma=-1e-3 * scale, which="LM", v0=v0)
-    vecs = vecs[:, np.argsort(vals)]
-    return _split(np.sqrt(n_shapes) * vecs, n_shapes, k)
-
-
-def _chol_lobpcg(fmaps, weights, n_shapes: int, k: int, m: int, v0: np.ndarray):
-    """Smallest eigenpairs of ``W`` for ``dense_max < n k <= chol_max``.
-
-    A dense Cholesky factor (``N^3 / 3`` flops) beats sparse LU here: the shape graph is an
-    expander, so sparse factors fill in (measured at ``N = 10^4``: LU 17-30 s, Cholesky 10 s).
-    LOBPCG is preconditioned by the exact inverse; products with ``W`` go block by block.
-    On noisy networks the spectrum has no gap at ``m`` (FAUST_r, ``N = 10^4``: the 100th and
-    101st eigenvalues differ by 3 %), so the block carries 10 % extra vectors and LOBPCG runs
-    in short rounds that stop as soon as the wanted ``m`` have converged (it cannot stop on a
-    subset itself).  With the block products below, the solve at ``N = 10^4`` (FAUST_r,
-    ``k = 100``) went from 18.8 to 12.1 s, and CZO-iso's latent step there from 153 to 92 s.
-    If they have not converged after 64 iterations, shift-invert Lanczos on the same factor
-    finishes the job.
-    """
-    N = n_shapes * k
-    diag, off = _blocks(fmaps, weights, n_shapes, k)
-    scale = float(np.abs(np.einsum("ijj->ij", diag)).mean() or 1.0)
-    eps = 1e-6 * scale
-    W = _dense(diag, off)
-    W[np.diag_indices(N)] += eps
-    factor = sla.cho_factor(W, lower=True, overwrite_a=True, check_finite=False)
-    product = _BlockProduct(diag, off)
-    Ws = spla.LinearOperator((N, N), matvec=product, matmat=product, dtype=float)
-
-    def solve(x: np.ndarray) -> np.ndarray:
-        return sla.cho_solve(factor, x, check_finite=False)
-
-    inv = spla.LinearOperator((N, N), matvec=solve, matmat=solve, dtype=float)
-    X = np.random.default_rng(0).standard_normal((N, min(m + max(8, m // 10), N)))
-    for _ in range(8):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # convergence is checked below
-            vals, X = spla.lobpcg(Ws, X, M=inv, largest=False, tol=1e-9 * scale, maxiter=8)
-        order = np.argsort(vals)
-        vals, X = vals[order], X[:, order]
-        resid = np.linalg.norm(Ws @ X[:, :m] - X[:, :m] * vals[:m], axis=0).max()
-        if resid <= 1e-6 * scale:
-            return vals[:m], X[:, :m]
-    vals, vecs = spla.eigsh(inv, k=m, which="LM", v0=v0)
-    return 1.0 / vals - eps, vecs
-
-
-def _split(Y: np.ndarray, n_shapes: int, k: int) -> list[np.ndarray]:
-    return [Y[i * k : (i + 1) * k] for i in range(n_shapes)]
+    return latent_eigenvectors(fmaps, weights, n_shapes, k, m, dense_max=dense_max, tol=tol).bases()
 
 
 def canonicalize(Ys: Sequence[np.ndarray], evals: Sequence[np.ndarray]) -> list[np.ndarray]:

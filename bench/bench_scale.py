@@ -1,0 +1,272 @@
+"""``make bench-scale``: CZO-iso end to end on generated collections of growing size.
+
+For every size ``n`` (default 10, 100, 1000 shapes of about 2000 vertices,
+:func:`czo.datasets.synthetic.make_collection`, exact ground truth), in a fresh process so
+that the peak memory is its own:
+
+* eigenbases (``K = 100``, 1000 farthest-point samples, no cache): stage ``bases``;
+* topology: the 6 nearest shapes by shape DNA (:func:`czo.maps.topology.knn_graph`), both
+  directions; initial maps from the generator: 20 % of the directed edges badly wrong
+  (:meth:`~czo.datasets.synthetic.SyntheticCollection.rotated_map`, 1.2 rad about the long
+  axis), the others noisy (:meth:`~czo.datasets.synthetic.SyntheticCollection.noisy_map`,
+  0.05);
+* CZO-iso (20 -> 100 step 5): stages ``encode``, ``voting``, ``latent`` and ``nn`` (the
+  result's ``encode``, ``voting``, ``cclb`` and ``p2p`` seconds); ``total`` is bases plus
+  the whole refinement;
+* errors of the initial maps and of CZO-iso against the generator's ground truth: mean
+  geodesic distance (heat method) on the target between the image and the true image,
+  over 300 seeded directed edges and 200 seeded vertices each (shapes have unit area, so
+  this is the error / sqrt(area)).
+
+Then the latent step alone (:func:`czo.sync.latent.latent_eigenvectors`, ``k = 100``, cold
+start: no previous dimension to start from, unlike inside CZO-iso) on generated functional-map
+networks of 1000 and 10,000 shapes (``n k = 10^5, 10^6``): 6 nearest neighbours of random
+points in ``R^4``; ``C_ab = S_b (I + N_ab) S_a`` with random sign matrices ``S`` and
+noise ``N`` growing with frequency, 20 % of the edges a wrong permutation with weight 0.05.
+
+Writes ``OUT/scale.json`` (shape below, kept stable so that runs compare over time),
+``OUT/scale.md`` (tables) and ``OUT/scale.png`` (time per shape against ``n``)::
+
+    {"runs": [{"n_shapes", "n_vertices", "n_edges", "seconds": {"bases", "encode", "voting",
+               "latent", "nn", "total"}, "peak_rss_gb", "error_initial", "error"}],
+     "latent_only": [{"n_shapes", "k", "seconds", "peak_rss_gb"}]}
+
+Usage: ``python bench/bench_scale.py --out bench_out [--sizes 10,100,1000]
+[--latent-sizes 1000,10000]``.  Timings depend on the machine (the table names its cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+N_VERTICES = 2000
+NEIGHBOURS = 6
+BAD_FRACTION = 0.2
+K = 100
+N_EVAL_EDGES = 300
+N_EVAL_POINTS = 200
+
+
+def _peak_rss_gb() -> float:
+    """Peak resident memory of this process (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9
+
+
+def run_size(n_shapes: int, seed: int = 0) -> dict:
+    """One end-to-end run (module docstring); returns its ``runs`` record."""
+    from czo.datasets.synthetic import make_collection
+    from czo.evaluation.metrics import geodesic_error
+    from czo.geometry.geodesic import GeodesicSolver
+    from czo.geometry.shape import prepare_shapes
+    from czo.maps.network import MapNetwork
+    from czo.maps.topology import knn_graph
+    from czo.parallel import n_cores
+    from czo.sync.consistent import ConsistentZoomOut
+
+    coll = make_collection(n_shapes, N_VERTICES, seed=seed)
+    t0 = time.perf_counter()
+    shapes = prepare_shapes(coll.meshes, K, cache=False)
+    bases_s = time.perf_counter() - t0
+    edges = knn_graph([s.basis for s in shapes], NEIGHBOURS)
+    rng = np.random.default_rng(seed)
+    bad = set(map(tuple, np.array(edges)[rng.random(len(edges)) < BAD_FRACTION].tolist()))
+
+    def initial(e: tuple[int, int]) -> np.ndarray:
+        if e in bad:
+            return coll.rotated_map(*e, 1.2)
+        return coll.noisy_map(*e, 0.05, np.random.default_rng([seed, *e]))
+
+    with ThreadPoolExecutor(n_cores()) as pool:
+        maps = dict(zip(edges, pool.map(initial, edges), strict=True))
+    network = MapNetwork.from_shapes(shapes, maps)
+    t0 = time.perf_counter()
+    result = ConsistentZoomOut(iso=True).fit(shapes, network)
+    refine_s = time.perf_counter() - t0
+    sec = result.seconds
+
+    pick = rng.choice(len(edges), min(N_EVAL_EDGES, len(edges)), replace=False)
+    err_init, err = [], []
+    for t in sorted(pick, key=lambda t: edges[t][1]):
+        i, j = edges[t]
+        pts = np.sort(rng.choice(shapes[i].n_vertices, N_EVAL_POINTS, replace=False))
+        gt = coll.ground_truth(i, j)[pts]
+        solver = GeodesicSolver(coll.meshes[j])
+        p2p = np.zeros(shapes[i].n_vertices, dtype=np.int64)
+        p2p[pts] = maps[(i, j)][pts]
+        err_init.append(geodesic_error(coll.meshes[j], p2p, pts, gt, solver).mean())
+        p2p[pts] = result.p2p(i, j, vertices=pts)
+        err.append(geodesic_error(coll.meshes[j], p2p, pts, gt, solver).mean())
+    return {
+        "n_shapes": n_shapes,
+        "n_vertices": N_VERTICES,
+        "n_edges": len(edges),
+        "seconds": {
+            "bases": bases_s,
+            "encode": sec["encode"],
+            "voting": sec["voting"],
+            "latent": sec["cclb"],
+            "nn": sec.get("p2p", 0.0),
+            "total": bases_s + refine_s,
+        },
+        "peak_rss_gb": _peak_rss_gb(),
+        "error_initial": float(np.mean(err_init)),
+        "error": float(np.mean(err)),
+    }
+
+
+class GeneratedFmaps(Mapping):
+    """Functional maps of a generated network, ``{(a, b): C_ab (k, k)}`` float32 (half the
+    memory of float64; the latent solver works in float64)."""
+
+    def __init__(self, n_shapes: int, k: int, seed: int = 0) -> None:
+        rng = np.random.default_rng(seed)
+        points = rng.random((n_shapes, 4))
+        _, nb = cKDTree(points).query(points, NEIGHBOURS + 1)
+        pairs = sorted(
+            {(min(a, int(b)), max(a, int(b))) for a in range(n_shapes) for b in nb[a, 1:]}
+        )
+        signs = rng.choice([-1.0, 1.0], (n_shapes, k))
+        level = 0.02 * (1 + 2 * (np.arange(k)[:, None] + np.arange(k)[None]) / k)
+        self.maps: dict[tuple[int, int], np.ndarray] = {}
+        self.weights: dict[tuple[int, int], float] = {}
+        for a, b in pairs:
+            r = np.random.default_rng([seed, a, b])
+            wrong = r.random() < BAD_FRACTION
+            if wrong:
+                C = np.eye(k)[r.permutation(k)]
+            else:
+                C = np.eye(k) + level * r.standard_normal((k, k))
+            C = signs[b][:, None] * C * signs[a][None, :]
+            self.maps[(a, b)] = C.astype(np.float32)
+            self.maps[(b, a)] = C.T.astype(np.float32)
+            w = 0.05 if wrong else 1.0
+            self.weights[(a, b)] = self.weights[(b, a)] = w
+
+    def __getitem__(self, key: tuple[int, int]) -> np.ndarray:
+        return self.maps[key]
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        return iter(self.maps)
+
+    def __len__(self) -> int:
+        return len(self.maps)
+
+
+def run_latent(n_shapes: int, seed: int = 0) -> dict:
+    """The latent step alone at ``k = 100``, from a cold start (no previous dimension)."""
+    from czo.sync.latent import latent_eigenvectors
+
+    fmaps = GeneratedFmaps(n_shapes, K, seed)
+    t0 = time.perf_counter()
+    sol = latent_eigenvectors(fmaps, fmaps.weights, n_shapes, K, dense_max=0)
+    seconds = time.perf_counter() - t0
+    print(f"latent only, {n_shapes} shapes: {sol.iterations} LOBPCG iterations", file=sys.stderr)
+    return {"n_shapes": n_shapes, "k": K, "seconds": seconds, "peak_rss_gb": _peak_rss_gb()}
+
+
+def _child(kind: str, n: int) -> dict:
+    """Run one size in a fresh interpreter (its own peak memory); its record is stdout."""
+    proc = subprocess.run(
+        [sys.executable, __file__, "--child", kind, str(n)],
+        stdout=subprocess.PIPE,
+        text=True,
+        check=False,
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"{kind} run with {n} shapes failed (exit {proc.returncode})")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def format_tables(report: dict, cores: int) -> str:
+    """Markdown tables of a ``scale.json`` report."""
+    lines = [
+        f"CZO-iso end to end on generated collections ({cores} cores; seconds)",
+        "",
+        "| shapes | vertices | edges | bases | encode | voting | latent | nn | total | "
+        "s / shape | peak GB | error initial | error |",
+        "|" + "---|" * 13,
+    ]
+    for r in report["runs"]:
+        s = r["seconds"]
+        lines.append(
+            f"| {r['n_shapes']} | {r['n_vertices']} | {r['n_edges']} | {s['bases']:.1f} | "
+            f"{s['encode']:.1f} | {s['voting']:.1f} | {s['latent']:.1f} | {s['nn']:.1f} | "
+            f"{s['total']:.1f} | {s['total'] / r['n_shapes']:.2f} | {r['peak_rss_gb']:.2f} | "
+            f"{1e3 * r['error_initial']:.1f}e-3 | {1e3 * r['error']:.1f}e-3 |"
+        )
+    lines += ["", "Latent step alone (k = 100, cold start)", ""]
+    lines += ["| shapes | n k | seconds | peak GB |", "|---|---|---|---|"]
+    for r in report["latent_only"]:
+        lines.append(
+            f"| {r['n_shapes']} | {r['n_shapes'] * r['k']} | {r['seconds']:.1f} | "
+            f"{r['peak_rss_gb']:.2f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot(report: dict, cores: int, path: Path) -> None:
+    """Time per shape (total and per stage) against the number of shapes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = report["runs"]
+    n = np.array([r["n_shapes"] for r in runs])
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for stage in ("total", "bases", "encode", "voting", "latent", "nn"):
+        ax.plot(n, [r["seconds"][stage] / r["n_shapes"] for r in runs], "o-", label=stage)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("shapes")
+    ax.set_ylabel("seconds per shape")
+    ax.set_title(f"CZO-iso, {N_VERTICES} vertices per shape, {cores} cores")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default="bench_out", help="output folder (bench_out)")
+    p.add_argument("--sizes", default="10,100,1000", help="collection sizes (10,100,1000)")
+    p.add_argument("--latent-sizes", default="1000,10000", help="latent-only sizes")
+    p.add_argument("--child", nargs=2, metavar=("KIND", "N"), help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.child:
+        kind, n = args.child[0], int(args.child[1])
+        print(json.dumps(run_size(n) if kind == "run" else run_latent(n)))
+        return 0
+    from czo.io.atomic import atomic_write_text
+    from czo.parallel import n_cores
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report: dict = {"runs": [], "latent_only": []}
+    for n in (int(x) for x in args.sizes.split(",") if x):
+        report["runs"].append(_child("run", n))
+        print(f"{n} shapes: {report['runs'][-1]}", flush=True)
+    for n in (int(x) for x in args.latent_sizes.split(",") if x):
+        report["latent_only"].append(_child("latent", n))
+        print(f"latent only, {n} shapes: {report['latent_only'][-1]}", flush=True)
+    atomic_write_text(out / "scale.json", json.dumps(report, indent=1) + "\n")
+    atomic_write_text(out / "scale.md", format_tables(report, n_cores()))
+    plot(report, n_cores(), out / "scale.png")
+    print(format_tables(report, n_cores()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
