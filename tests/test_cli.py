@@ -332,7 +332,8 @@ def test_sync_on_a_local_dask_cluster_is_bit_identical(data, synced, tmp_path):
     got, ref = read_result(out)[0], read_result(synced[1])[0]
     for a, b in zip(got.embeddings, ref.embeddings, strict=True):
         np.testing.assert_array_equal(a, b)
-    bad = run_czo("sync", root / "meshes_old", "--out", tmp_path / "x.npz", "--scheduler", "local:0")
+    out_bad = tmp_path / "x.npz"
+    bad = run_czo("sync", root / "meshes_old", "--out", out_bad, "--scheduler", "local:0")
     assert_clean_error(bad, "--scheduler local:0", "N >= 1")
 
 
