@@ -600,11 +600,11 @@ if where == "write":
         return write(path, partial)
     results.atomic_write = atomic_write
 else:  # in a worker thread, during the refinement
-    call = consistent._PairNN.__call__
-    def nn(self, pair):
+    call = consistent.mutual_nearest_neighbors
+    def nn(*args):
         os.kill(os.getpid(), sig)
-        return call(self, pair)
-    consistent._PairNN.__call__ = nn
+        return call(*args)
+    consistent.mutual_nearest_neighbors = nn
 sys.exit(main(sys.argv[3:]))
 """
 
