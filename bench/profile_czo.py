@@ -1,0 +1,184 @@
+"""Compute floors of the stages of ``ConsistentZoomOut.fit`` and of the dense output maps.
+
+The floor of a stage is the larger of its arithmetic at the machine's GEMM peak and its
+unavoidable memory traffic at the machine's bandwidth::
+
+    floor = max(flops / peak_flops, bytes / bandwidth)
+
+counted for the work the algorithm has to do at each dimension ``k`` of the schedule (not
+for what the implementation happens to do).  Per iteration at dimension ``k``, with
+``m = floor(0.9 k)`` latent functions, ``n`` shapes, ``s`` samples per shape, ``N_i``
+vertices, ``E`` directed edges refined (both directions of every pair for CZO-iso) and
+``P`` unordered pairs:
+
+* ``encode``: on the samples, per shape the least-squares pseudo-inverse (Gram ``2 s k^2``,
+  two triangular solves ``2 s k^2``) and per edge ``C = Phi^+ Phi[T]`` (``2 s k^2``); from
+  dense maps (the first dimension, and the last with ``dense_last``) ``2 N k^2`` per map,
+  reading the gathered rows ``N k`` floats;
+* ``symmetrize``: two Frobenius norms and one transpose per pair (``3 k^2`` floats each);
+* ``voting``: two ``k x k`` products per 3-cycle (``4 k^3``); the LP is not counted;
+* ``cclb``: ``W`` (``2 k^3`` per edge), the dense symmetric eigensolver of ``N = n k`` for
+  the ``m`` smallest pairs (tridiagonal reduction ``4/3 N^3``, back-transformation
+  ``2 N^2 m``), the canonicalisation (``4 k m^2`` per shape, ``9 m^3``) and the polar
+  factors (thin SVD ``6 k m^2 + 20 m^3`` and ``2 k m^2`` per shape);
+* ``p2p``: the sample embeddings (``2 s k m`` per shape) and one score matrix per pair
+  (``2 s^2 m``; written once, read for each direction's argmin: ``3 s^2`` floats); at the
+  dimension before the last with ``dense_last`` the same on every vertex;
+* ``dense maps``: the output maps of the given edges from the final embeddings,
+  ``2 N_i N_j (m + 1)`` each (tiled scores stay in cache: no memory floor), plus the
+  embeddings ``Phi_i Y_i`` (``2 N k m`` per shape).
+
+``peak_flops`` defaults to 100 GFLOP/s (float64 DGEMM on both cores of the project machine,
+docs/benchmarks.md) and ``bandwidth`` to a measured stream copy (:func:`measure_bandwidth`).
+Used by ``bench/peers.py`` (``make bench-peers``), which prints each stage beside its floor.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["PEAK_FLOPS", "STAGES", "stage_work", "stage_floors", "measure_bandwidth"]
+
+PEAK_FLOPS = 100e9
+"""Float64 GEMM peak of both cores of the project machine (measured 95-102 GFLOP/s)."""
+
+STAGES = ("encode", "symmetrize", "voting", "cclb", "p2p", "dense maps")
+"""The stages of the profile, in pipeline order (``dense maps`` follows ``fit``)."""
+
+_F64 = 8
+
+
+def stage_work(
+    n_vertices: Sequence[int],
+    n_samples: int,
+    edges: Sequence[tuple[int, int]],
+    given_edges: Sequence[tuple[int, int]],
+    ks: Sequence[int],
+    cycles_per_k: int,
+    *,
+    fraction: float = 0.9,
+    dense_last: bool = True,
+) -> dict[str, tuple[float, float]]:
+    """Flops and bytes of each stage, summed over the schedule.
+
+    Parameters
+    ----------
+    n_vertices : ``(n,)`` vertex counts ``N_i``.
+    n_samples : samples per shape ``s``.
+    edges : directed edges ``(i, j)`` refined at every dimension (after symmetrisation).
+    given_edges : directed edges of the given maps (encoded from dense maps at the first
+        dimension, and the ones whose dense output maps are computed).
+    ks : the dimension schedule, e.g. ``[20, 25, ..., 100]``.
+    cycles_per_k : 3-cycles whose cost is computed per dimension.
+    fraction : share of latent functions kept (``m = floor(fraction k)``).
+    dense_last : the last dimension is encoded from dense maps of the dimension before.
+
+    Returns
+    -------
+    ``{stage: (flops, bytes)}`` for every stage of :data:`STAGES`.
+    """
+    N = np.asarray(n_vertices, dtype=float)
+    n, s = len(N), float(n_samples)
+    pairs = sorted({(min(i, j), max(i, j)) for i, j in edges})
+    work = {stage: [0.0, 0.0] for stage in STAGES}
+
+    def add(stage: str, flops: float, nbytes: float) -> None:
+        work[stage][0] += flops
+        work[stage][1] += nbytes
+
+    for t, k in enumerate(ks):
+        m = max(1, int(np.floor(fraction * k)))
+        first, last = t == 0, t + 1 == len(ks)
+        if first or (last and dense_last):
+            enc = given_edges if first else edges
+            add(
+                "encode",
+                sum(2 * N[i] * k * k for i, _ in enc),
+                _F64 * sum(N[i] * k for i, _ in enc),
+            )
+        else:
+            add("encode", n * 4 * s * k * k + len(edges) * 2 * s * k * k, _F64 * len(edges) * s * k)
+        add("symmetrize", 0.0, _F64 * 3 * k * k * len(pairs))
+        add("voting", cycles_per_k * 4.0 * k**3, _F64 * cycles_per_k * 3 * k * k)
+        nk = n * k
+        add(
+            "cclb",
+            len(edges) * 2.0 * k**3
+            + 4.0 / 3.0 * nk**3
+            + 2.0 * nk * nk * m
+            + n * 4.0 * k * m * m
+            + 9.0 * m**3
+            + n * (8.0 * k * m * m + 20.0 * m**3),
+            _F64 * nk * nk,
+        )
+        if last:
+            continue
+        if t + 2 == len(ks) and dense_last:
+            add(
+                "p2p",
+                sum(2 * N[i] * k * m for i in range(n))
+                + sum(2 * N[i] * N[j] * m for i, j in pairs),
+                _F64 * sum(3 * N[i] * N[j] for i, j in pairs),
+            )
+        else:
+            add(
+                "p2p", n * 2 * s * k * m + len(pairs) * 2 * s * s * m, _F64 * len(pairs) * 3 * s * s
+            )
+    k = ks[-1]
+    m = max(1, int(np.floor(fraction * k)))
+    add(
+        "dense maps",
+        sum(2 * N[i] * k * m for i in range(n))
+        + sum(2 * N[i] * N[j] * (m + 1) for i, j in given_edges),
+        _F64 * sum(N[i] * m for i in range(n)),
+    )
+    return {stage: (w[0], w[1]) for stage, w in work.items()}
+
+
+def stage_floors(
+    work: dict[str, tuple[float, float]],
+    *,
+    peak_flops: float = PEAK_FLOPS,
+    bandwidth: float,
+) -> dict[str, float]:
+    """Floor in seconds of each stage: ``max(flops / peak_flops, bytes / bandwidth)``.
+
+    Parameters
+    ----------
+    work : ``{stage: (flops, bytes)}`` (:func:`stage_work`).
+    peak_flops : flop/s of the arithmetic (default :data:`PEAK_FLOPS`).
+    bandwidth : bytes/s of memory traffic.
+    """
+    if peak_flops <= 0 or bandwidth <= 0:
+        raise ValueError(
+            f"peak_flops and bandwidth must be positive, got {peak_flops}, {bandwidth}"
+        )
+    return {stage: max(f / peak_flops, b / bandwidth) for stage, (f, b) in work.items()}
+
+
+def measure_bandwidth(n_bytes: int = 256 * 2**20, repeat: int = 5) -> float:
+    """Memory bandwidth in bytes/s: best of ``repeat`` copies of an ``n_bytes`` float64 array
+    (each copy reads and writes ``n_bytes``)."""
+    a = np.ones(n_bytes // _F64)
+    b = np.empty_like(a)
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        np.copyto(b, a)
+        best = min(best, time.perf_counter() - t0)
+    return 2 * a.nbytes / best
+
+
+def measure_gemm(n: int = 2048, repeat: int = 3) -> float:
+    """Float64 GEMM flop/s on the BLAS threads this process has: best of ``repeat``."""
+    rng = np.random.default_rng(0)
+    a, b = rng.standard_normal((n, n)), rng.standard_normal((n, n))
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t0)
+    return 2.0 * n**3 / best

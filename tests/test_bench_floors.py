@@ -1,0 +1,36 @@
+"""The compute-floor model of ``bench/profile_czo.py`` (``make bench-peers``'s stage profile)."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+_PATH = Path(__file__).resolve().parents[1] / "bench" / "profile_czo.py"
+_spec = importlib.util.spec_from_file_location("profile_czo", _PATH)
+profile_czo = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(profile_czo)
+
+
+def test_stage_work_counts_a_two_shape_schedule_by_hand():
+    # Two shapes of 10 and 20 vertices, 5 samples, k 10 -> 20, dense first and last encodes.
+    work = profile_czo.stage_work([10, 20], 5, [(0, 1), (1, 0)], [(0, 1)], [10, 20], 0)
+    assert set(work) == set(profile_czo.STAGES)
+    # k = 10 from the given map T_01 (2 N_0 k^2), k = 20 from dense maps both ways.
+    assert work["encode"] == (2 * 10 * 100 + 2 * 10 * 400 + 2 * 20 * 400, 8 * (100 + 600))
+    # The dimension before the last is on every vertex (m = 9): embeddings and one pair.
+    assert work["p2p"] == (2 * 10 * 10 * 9 + 2 * 20 * 10 * 9 + 2 * 10 * 20 * 9, 8 * 3 * 200)
+    # Output map of the given edge from m = 18 latent functions, plus the embeddings.
+    assert work["dense maps"] == (
+        2 * 10 * 20 * 18 + 2 * 20 * 20 * 18 + 2 * 10 * 20 * 19,
+        8 * 30 * 18,
+    )
+    assert work["voting"] == (0.0, 0.0)
+
+
+def test_stage_floors_take_the_slower_of_arithmetic_and_memory():
+    floors = profile_czo.stage_floors(
+        {"gemm": (100.0, 10.0), "copy": (1.0, 50.0)}, peak_flops=10.0, bandwidth=5.0
+    )
+    assert floors == {"gemm": 10.0, "copy": 10.0}
+    with pytest.raises(ValueError, match="positive"):
+        profile_czo.stage_floors({}, bandwidth=0.0)
