@@ -54,6 +54,7 @@ from profile_czo import (  # noqa: E402
     measure_bandwidth,
     measure_gemm,
     stage_floors,
+    stage_of,
     stage_work,
 )
 
@@ -367,7 +368,11 @@ def profile(entry: dict, bandwidth: float) -> dict:
     raw, desc = entry["_czo_raw"], entry["_desc"]
     ks = [int(k) for k in raw["history_k"]]
     stages = [str(s) for s in raw["stages"]]
-    seconds = dict(zip(stages, raw["history_seconds"].sum(axis=0), strict=True))
+    seconds: dict[str, float] = {}
+    for t, row in enumerate(raw["history_seconds"]):
+        for stage, sec in zip(stages, row, strict=True):
+            key = stage_of(stage, t, len(ks))
+            seconds[key] = seconds.get(key, 0.0) + float(sec)
     seconds["dense maps"] = float(raw["dense_maps_s"])
     edges = sorted(set(desc["edges"]) | {(j, i) for i, j in desc["edges"]})
     n_cyc = len(three_cycles(edges, max_cycles_per_edge=50, seed=SEED))
@@ -452,6 +457,8 @@ def write_markdown(report: dict, path: Path) -> None:
         for name, t in runs:
             by = ", ".join(
                 f"{th} thr. {r['wall_s']:.2f} / {r['cpu_s']:.2f}"
+                if r["wall_s"] is not None
+                else f"{th} thr. stopped after {r['stopped_after_s']:.0f} s"
                 for th, r in t["by_threads"].items()
             )
             lines.append(f"- {name}: {by}")

@@ -22,8 +22,9 @@ vertices, ``E`` directed edges refined (both directions of every pair for CZO-is
   ``2 N^2 m``), the canonicalisation (``4 k m^2`` per shape, ``9 m^3``) and the polar
   factors (thin SVD ``6 k m^2 + 20 m^3`` and ``2 k m^2`` per shape);
 * ``p2p``: the sample embeddings (``2 s k m`` per shape) and one score matrix per pair
-  (``2 s^2 m``; written once, read for each direction's argmin: ``3 s^2`` floats); at the
-  dimension before the last with ``dense_last`` the same on every vertex;
+  (``2 s^2 m``, reading both embeddings, ``2 s m`` floats: a tiled search keeps the scores
+  in cache, so they cost no memory traffic); at the dimension before the last with
+  ``dense_last`` the same on every vertex;
 * ``dense maps``: the output maps of the given edges from the final embeddings,
   ``2 N_i N_j (m + 1)`` each (tiled scores stay in cache: no memory floor), plus the
   embeddings ``Phi_i Y_i`` (``2 N k m`` per shape).
@@ -40,13 +41,37 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["PEAK_FLOPS", "STAGES", "stage_work", "stage_floors", "measure_bandwidth"]
+__all__ = ["PEAK_FLOPS", "STAGES", "stage_of", "stage_work", "stage_floors", "measure_bandwidth"]
 
 PEAK_FLOPS = 100e9
 """Float64 GEMM peak of both cores of the project machine (measured 95-102 GFLOP/s)."""
 
-STAGES = ("encode", "symmetrize", "voting", "cclb", "p2p", "dense maps")
-"""The stages of the profile, in pipeline order (``dense maps`` follows ``fit``)."""
+STAGES = (
+    "encode (dense)",
+    "encode (samples)",
+    "symmetrize",
+    "voting",
+    "cclb",
+    "p2p (samples)",
+    "p2p (every vertex)",
+    "dense maps",
+)
+"""The stages of the profile, in pipeline order (``dense maps`` follows ``fit``).  The
+``encode`` and ``p2p`` stages of ``fit`` are split by where they run: ``dense`` / ``every
+vertex`` at the first dimension (encode) and around the last one with ``dense_last``."""
+
+
+def stage_of(stage: str, t: int, n_dims: int, dense_last: bool = True) -> str:
+    """Profile stage of :data:`STAGES` that ``fit``'s stage ``stage`` at iteration ``t`` (of
+    ``n_dims``) belongs to."""
+    if stage == "encode":
+        dense = t == 0 or (dense_last and t + 1 == n_dims)
+        return "encode (dense)" if dense else "encode (samples)"
+    if stage == "p2p":
+        dense = dense_last and t + 2 == n_dims
+        return "p2p (every vertex)" if dense else "p2p (samples)"
+    return stage
+
 
 _F64 = 8
 
@@ -95,12 +120,16 @@ def stage_work(
         if first or (last and dense_last):
             enc = given_edges if first else edges
             add(
-                "encode",
+                "encode (dense)",
                 sum(2 * N[i] * k * k for i, _ in enc),
                 _F64 * sum(N[i] * k for i, _ in enc),
             )
         else:
-            add("encode", n * 4 * s * k * k + len(edges) * 2 * s * k * k, _F64 * len(edges) * s * k)
+            add(
+                "encode (samples)",
+                n * 4 * s * k * k + len(edges) * 2 * s * k * k,
+                _F64 * len(edges) * s * k,
+            )
         add("symmetrize", 0.0, _F64 * 3 * k * k * len(pairs))
         add("voting", cycles_per_k * 4.0 * k**3, _F64 * cycles_per_k * 3 * k * k)
         nk = n * k
@@ -118,14 +147,16 @@ def stage_work(
             continue
         if t + 2 == len(ks) and dense_last:
             add(
-                "p2p",
+                "p2p (every vertex)",
                 sum(2 * N[i] * k * m for i in range(n))
                 + sum(2 * N[i] * N[j] * m for i, j in pairs),
-                _F64 * sum(3 * N[i] * N[j] for i, j in pairs),
+                _F64 * sum((N[i] + N[j]) * m for i, j in pairs),
             )
         else:
             add(
-                "p2p", n * 2 * s * k * m + len(pairs) * 2 * s * s * m, _F64 * len(pairs) * 3 * s * s
+                "p2p (samples)",
+                n * 2 * s * k * m + len(pairs) * 2 * s * s * m,
+                _F64 * len(pairs) * 2 * s * m,
             )
     k = ks[-1]
     m = max(1, int(np.floor(fraction * k)))

@@ -16,9 +16,13 @@ def test_stage_work_counts_a_two_shape_schedule_by_hand():
     work = profile_czo.stage_work([10, 20], 5, [(0, 1), (1, 0)], [(0, 1)], [10, 20], 0)
     assert set(work) == set(profile_czo.STAGES)
     # k = 10 from the given map T_01 (2 N_0 k^2), k = 20 from dense maps both ways.
-    assert work["encode"] == (2 * 10 * 100 + 2 * 10 * 400 + 2 * 20 * 400, 8 * (100 + 600))
+    assert work["encode (dense)"] == (2 * 10 * 100 + 2 * 10 * 400 + 2 * 20 * 400, 8 * (100 + 600))
     # The dimension before the last is on every vertex (m = 9): embeddings and one pair.
-    assert work["p2p"] == (2 * 10 * 10 * 9 + 2 * 20 * 10 * 9 + 2 * 10 * 20 * 9, 8 * 3 * 200)
+    assert work["encode (samples)"] == work["p2p (samples)"] == (0.0, 0.0)
+    assert work["p2p (every vertex)"] == (
+        2 * 10 * 10 * 9 + 2 * 20 * 10 * 9 + 2 * 10 * 20 * 9,
+        8 * 30 * 9,
+    )
     # Output map of the given edge from m = 18 latent functions, plus the embeddings.
     assert work["dense maps"] == (
         2 * 10 * 20 * 18 + 2 * 20 * 20 * 18 + 2 * 10 * 20 * 19,
@@ -34,3 +38,16 @@ def test_stage_floors_take_the_slower_of_arithmetic_and_memory():
     assert floors == {"gemm": 10.0, "copy": 10.0}
     with pytest.raises(ValueError, match="positive"):
         profile_czo.stage_floors({}, bandwidth=0.0)
+
+
+def test_stage_of_splits_encode_and_p2p_by_where_they_run():
+    # 17 dimensions (20 -> 100 step 5): dense encodes at the first and the last, the dense
+    # nearest neighbours at the one before the last.
+    names = [profile_czo.stage_of(s, t, 17) for s in ("encode", "p2p") for t in (0, 1, 15, 16)]
+    assert names == ["encode (dense)", "encode (samples)", "encode (samples)", "encode (dense)"] + [
+        "p2p (samples)",
+        "p2p (samples)",
+        "p2p (every vertex)",
+        "p2p (samples)",
+    ]
+    assert profile_czo.stage_of("cclb", 3, 17) == "cclb"
