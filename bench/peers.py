@@ -11,8 +11,9 @@ On the same inputs, back to back, each tool in its own process:
 Same eigenbases (czo's, written once and read by both), same farthest-point samples, same
 initial maps, same schedule (``k`` 20 -> 100 step 5, 1000 samples), dense output maps of the
 given edges included in each tool's time.  pyFM runs once with ``OMP/MKL/OPENBLAS_NUM_THREADS``
-1 and once with 2; the faster is its time.  Wall and CPU seconds are measured inside each
-worker around the refinement (process start, imports and loading excluded).
+1 and once with 2 (stopped once it takes ``SLOW_FACTOR`` times the faster); the faster is its
+time.  Wall and CPU seconds are measured inside each worker around the refinement (process
+start, imports and loading excluded).
 
 Both tools' maps are measured by the same engine (:func:`czo.evaluation.evaluate.evaluate`):
 pyFM's final dense embeddings ``Phi_i CCLB_i`` go into a :class:`czo.sync.result.CZOResult`,
