@@ -10,6 +10,9 @@ name                    estimator                                       ignores
                         ``iso=False``
 ``"czo-iso"``           :class:`czo.sync.consistent.ConsistentZoomOut`,
                         ``iso=True`` (orthonormalised latent bases)
+``"auto"``              :class:`czo.sync.choice.AutoConsistentZoomOut`:
+                        ``"czo-iso"`` or ``"czo"``, chosen by the
+                        spectral dispersion of the collection
 ``"czo-iso-literal"``   :class:`czo.sync.consistent.ConsistentZoomOut`,
                         ``iso=True, orthonormalize=False,``
                         ``latent_truncation="canonical",``
@@ -55,6 +58,7 @@ from czo.baselines import (
 from czo.geometry.shape import Shape
 from czo.maps.network import MapNetwork
 from czo.maps.result import MapResult
+from czo.sync.choice import AutoConsistentZoomOut
 from czo.sync.consistent import ConsistentZoomOut
 
 __all__ = [
@@ -116,6 +120,11 @@ METHODS: dict[str, MethodSpec] = {
     "czo": MethodSpec(ConsistentZoomOut, fixed={"iso": False}, description="Consistent ZoomOut"),
     "czo-iso": MethodSpec(
         ConsistentZoomOut, fixed={"iso": True}, description="Consistent ZoomOut-iso"
+    ),
+    "auto": MethodSpec(
+        AutoConsistentZoomOut,
+        description="Consistent ZoomOut-iso on near-isometric collections, Consistent ZoomOut "
+        "on others (spectral dispersion of the shapes, czo.sync.choice)",
     ),
     "czo-iso-literal": MethodSpec(
         ConsistentZoomOut,
@@ -190,7 +199,7 @@ def make_method(name: str, **params: Any) -> Method:
     return spec.cls(**kwargs)
 
 
-SYNC_METHODS = ("czo-iso", "czo", "zoomout")
+SYNC_METHODS = ("auto", "czo-iso", "czo", "zoomout")
 
 
 def refine(
@@ -203,6 +212,9 @@ def refine(
     progress: Callable[[Iterable], Iterable] | None = None,
 ) -> MapResult:
     """Refine ``network`` with one of :data:`SYNC_METHODS` on ``(k_init, k_final, step)``.
+
+    ``"auto"`` records what it chose in the result's ``params["method_choice"]``
+    (:class:`czo.sync.choice.MethodChoice`).
 
     ``progress`` wraps the iteration over dimensions (e.g. a tqdm bar) where the method has
     one.  Returns a :class:`~czo.sync.result.CZOResult` (CZO variants) or an

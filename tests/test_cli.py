@@ -88,6 +88,10 @@ def test_sync_improves_the_maps(coll, data, synced):
     result, meta = read_result(out)
     assert result.names == coll.names[:N_OLD]
     assert meta.info["map_base"] == 1 and meta.method == "czo-iso"
+    # The default method is "auto": poses of one surface are near-isometric.
+    assert "method: auto -> czo-iso" in proc.stdout
+    assert "chosen by spectral dispersion" in proc.stdout and "near-isometric" in proc.stdout
+    assert meta.info["method"] == "auto" and meta.info["method_choice"]["method"] == "czo-iso"
     maps = data[1]
     before = np.mean([mean_error(coll, i, j, p) for (i, j), p in maps.items()])
     after = np.mean([mean_error(coll, i, j, result.p2p(i, j)) for i, j in maps])

@@ -29,6 +29,7 @@ from czo.io.results import ResultMeta, save_result
 from czo.maps.network import MapNetwork
 from czo.maps.result import InputMaps
 from czo.methods import SYNC_METHODS, refine
+from czo.sync.choice import MethodChoice
 from czo.sync.zoomout import dimension_schedule
 from czo.timing import Stopwatch
 
@@ -134,6 +135,8 @@ def _sync(
     bar = progress_bar(args.method, n_dims, args.quiet)
     result = refine(args.method, shapes, network, schedule, executor=executor, progress=bar)
     watch.lap("refine")
+    choice = result.params.get("method_choice")
+    method = choice["method"] if choice else args.method
 
     info = {
         "command": "czo " + " ".join(args.argv),
@@ -148,8 +151,10 @@ def _sync(
         "step": schedule[2],
         "samples": args.samples,
         "laplacian": args.laplacian,
+        "method": args.method,
+        "method_choice": choice,
     }
-    meta = ResultMeta.from_meshes(meshes, paths, network.edges, method=args.method, info=info)
+    meta = ResultMeta.from_meshes(meshes, paths, network.edges, method=method, info=info)
     save_result(result, out, meta)
     watch.lap("write")
 
@@ -172,7 +177,10 @@ def _sync(
     k0, k1, st = schedule
     print(f"czo sync: {len(names)} shapes ({shown}), {n_v.min()}-{n_v.max()} vertices")
     print(f"network: {len(network.edges)} directed edges, initial maps: {where}")
-    print(f"method: {args.method}, k {k0}:{k1}:{st}, {args.samples} samples, {args.laplacian}")
+    chosen = f"auto -> {method}" if choice else method
+    print(f"method: {chosen}, k {k0}:{k1}:{st}, {args.samples} samples, {args.laplacian}")
+    if choice:
+        print(f"  chosen by {MethodChoice(**choice).reason}")
     print(f"{'':24s}{'input':>9s}{'output':>9s}")
     print(
         f"{'mean bijectivity error':24s}{format_error(before['bijectivity']):>9s}"
@@ -222,7 +230,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="edges for --landmarks/--auto: all pairs (default), K shape-DNA neighbours, or a "
         "file of 'A B' pairs (both directions)",
     )
-    p.add_argument("--method", default="czo-iso", help="czo-iso (default), czo or zoomout")
+    p.add_argument(
+        "--method",
+        default="auto",
+        help="auto (default: czo-iso for near-isometric shapes, czo otherwise), czo-iso, czo "
+        "or zoomout",
+    )
     p.add_argument(
         "--k", default="20:100:5", metavar="K0:K1:STEP", help="dimension schedule (20:100:5)"
     )

@@ -295,6 +295,7 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
     results: dict[str, MapResult] = {"initial": InputMaps.from_network(network)}
     seconds = {"initial": {"total": 0.0}}
     failed = {}
+    choices: dict[str, dict] = {}
     for m in config.methods:
         say(f"{coll}: {m} on {len(names)} shapes, {len(edges)} edges")
         params = dict(method_params)
@@ -310,6 +311,13 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
             continue
         total = watch.lap(m)
         results[m] = res
+        choice = res.params.get("method_choice")
+        if choice is not None:
+            choices[m] = choice
+            say(
+                f"{coll}: {m} chose {choice['method']} (spectral dispersion "
+                f"{choice['dispersion']:.3f}, threshold {choice['threshold']:g})"
+            )
         seconds[m] = {**{k: float(v) for k, v in res.seconds.items()}, "total": total}
     idx = {n: t for t, n in enumerate(names)}
     pair_ids = [(idx[a], idx[b]) for a, b in pairs]
@@ -346,6 +354,7 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
         "methods": {m: _summary(evals[m], seconds[m], len(edges)) for m in results},
         "pairs": {m: _per_pair(evals[m], pair_ids, names) for m in results},
         "failed": failed,
+        "method_choices": choices,
         "_errors": {m: [e for _, e in evals[m].errors] for m in results},
     }
 

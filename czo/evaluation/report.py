@@ -87,7 +87,7 @@ def format_table(report: dict) -> str:
     methods = list(dict.fromkeys(m for data in colls.values() for m in data["methods"]))
     lines.append("| collection | shapes | edges | pairs | " + " | ".join(methods) + " |")
     lines.append("|---" * (4 + len(methods)) + "|")
-    failures = []
+    failures, choices = [], []
     for c, data in colls.items():
         vals = [
             " / ".join(cell(data["methods"][m][key]) for key in ("error", "bijectivity", "cycle"))
@@ -101,6 +101,13 @@ def format_table(report: dict) -> str:
             + " |"
         )
         failures += [f"- {c}: {m} failed: {msg}" for m, msg in data.get("failed", {}).items()]
+        choices += [
+            f"- {c}: {m} chose {ch['method']} (spectral dispersion {ch['dispersion']:.3f}, "
+            f"threshold {ch['threshold']:g})"
+            for m, ch in data.get("method_choices", {}).items()
+        ]
+    if choices:
+        lines += ["", *choices]
     if failures:
         lines += ["", *failures]
     return "\n".join(lines) + "\n"
