@@ -27,6 +27,7 @@ from czo.errors import NetworkError
 from czo.geometry.shape import Shape, prepare_shapes
 from czo.maps.network import MapNetwork
 from czo.methods import METHODS, make_method
+from czo.sync.choice import AutoConsistentZoomOut
 from czo.sync.consistent import ConsistentZoomOut
 
 N_SHAPES = 5
@@ -219,6 +220,7 @@ def test_make_method_names_and_parameters():
         "icp",
         "czo",
         "czo-iso",
+        "auto",
         "czo-iso-literal",
         "fn",
         "icsm",
@@ -230,6 +232,7 @@ def test_make_method_names_and_parameters():
         "icp": SpectralICP,
         "czo": ConsistentZoomOut,
         "czo-iso": ConsistentZoomOut,
+        "auto": AutoConsistentZoomOut,
         "czo-iso-literal": ConsistentZoomOut,
         "fn": FunctionalMapNetwork,
         "icsm": ICSM,
