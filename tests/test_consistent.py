@@ -270,3 +270,19 @@ def test_dask_executor_gives_the_same_result(collection):
         res = ConsistentZoomOut(executor=client.get_executor(), **small).fit(shapes, net)
     for a, b in zip(ref.embeddings, res.embeddings, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_output_maps_in_float32_match_the_exact_float64_search(collection, refined):
+    coll, _ = collection
+    maps, _, results = refined
+    res = results[True]
+    for e in list(maps)[:6]:
+        fast, exact = res.p2p(*e), res.p2p(*e, dtype=np.float64)
+        assert np.mean(fast == exact) >= 0.999
+        assert mean_error(coll, *e, fast) == pytest.approx(mean_error(coll, *e, exact), abs=2e-4)
+    # The float64 search is the exact minimiser of Eq. (5).
+    i, j = next(iter(maps))
+    d = ((res.embeddings[i][:50, None, :] - res.embeddings[j][None, :, :]) ** 2).sum(-1)
+    np.testing.assert_array_equal(
+        res.p2p(i, j, vertices=np.arange(50), dtype=np.float64), d.argmin(axis=1)
+    )

@@ -147,7 +147,11 @@ def p2p_from_fmap(
 
 
 def p2p_from_embeddings(
-    emb_i: np.ndarray, emb_j: np.ndarray, *, n_jobs: int | None = None
+    emb_i: np.ndarray,
+    emb_j: np.ndarray,
+    *,
+    n_jobs: int | None = None,
+    dtype: type = np.float64,
 ) -> np.ndarray:
     """Eq. (5): ``T_ij(p) = argmin_q || Psi_j(q) - Psi_i(p) ||``.
 
@@ -156,12 +160,15 @@ def p2p_from_embeddings(
     emb_i : (n_i, m)
         Embedding ``Psi_i`` of ``S_i``.
     emb_j : (n_j, m)
+    n_jobs : threads of the search (:func:`czo.maps.knn.nearest_neighbors`).
+    dtype : arithmetic of the search: np.float64 (exact) or np.float32 (about twice as
+        fast; near-ties may go the other way).
 
     Returns
     -------
     p2p_ij : (n_i,) int64
     """
-    return nearest_neighbors(emb_i, emb_j, n_jobs=n_jobs)
+    return nearest_neighbors(emb_i, emb_j, n_jobs=n_jobs, dtype=dtype)
 
 
 def compose_p2p(p2p_ij: np.ndarray, p2p_jk: np.ndarray) -> np.ndarray:

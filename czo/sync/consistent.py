@@ -4,7 +4,8 @@ One iteration at dimension ``k``, for a network of point-wise maps ``T_ij`` on e
 ``(i, j)`` kept on farthest-point samples:
 
 0. encode every ``T_ij`` as ``C_ji = Phi_i^+ Pi_ij Phi_j`` (``k x k``, least squares on the
-   samples; per-shape pseudo-inverses computed once per ``k``);
+   samples; per-shape pseudo-inverses once per ``k``, from leading blocks of one
+   factorisation per shape and fit, :func:`czo.sync.encode.sample_factor`);
 1. CZO-iso only: for each pair, keep the map closer to the identity and set the other to
    its transpose (``C_ji = C_ij^T`` if ``||C_ij - I|| <= ||C_ji - I||``).  An edge given in
    one direction only gets its reverse as the transpose, so CZO-iso refines and outputs
@@ -44,7 +45,17 @@ from czo.geometry.shape import Shape
 from czo.maps.knn import mutual_nearest_neighbors
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.parallel import Runner, runner_for
-from czo.sync.encode import SampledBasis, basis_pinv, basis_pinv_mass, embed, encode_edge
+from czo.sync.encode import (
+    SampledBasis,
+    SampleFactor,
+    basis_pinv_mass,
+    embed,
+    embed_samples,
+    encode_edge,
+    encode_on_samples,
+    factor_pinv,
+    sample_factor,
+)
 from czo.sync.latent import (
     DEFAULT_TOL,
     LatentEigenvectors,
@@ -176,6 +187,8 @@ class ConsistentZoomOut:
             edges = sorted(set(edges) | {(j, i) for i, j in edges})
         pairs = sorted({(min(i, j), max(i, j)) for i, j in edges})
         data = run.put([SampledBasis.of(s, self.k_final) for s in shapes])
+        # The samples' basis rows and least-squares factor, once per shape for every k.
+        factors = [run.submit(sample_factor, d) for d in data]
         # The maps to encode: the given dense maps first, then the maps of each pair by
         # Eq. (5) of the previous dimension (handles, where they were computed), on the
         # samples, or with dense_last before the last dimension on every vertex.
@@ -191,8 +204,10 @@ class ConsistentZoomOut:
             # vertex with the mass-weighted pseudo-inverse: a start that depended on the
             # farthest-point samples made some collections converge to a partly flipped
             # shape for some sample seeds (docs/benchmarks.md).
-            pinv = basis_pinv_mass if on_vertices else basis_pinv
-            pinvs = [run.submit(pinv, d, k) for d in data]
+            if on_vertices:
+                pinvs = [run.submit(basis_pinv_mass, d, k) for d in data]
+            else:
+                pinvs = [run.submit(factor_pinv, f, k) for f in factors]
             if t == 0:
                 keys = network.edges
                 tasks = [
@@ -205,10 +220,9 @@ class ConsistentZoomOut:
                     run.submit(
                         _encode_from_pair,
                         pinvs[i],
-                        data[j],
+                        data[j] if on_vertices else factors[j],
                         nn[(min(i, j), max(i, j))],
                         int(i > j),
-                        on_vertices,
                         k,
                     )
                     for i, j in keys
@@ -233,8 +247,13 @@ class ConsistentZoomOut:
             watch.lap("cclb")
             if t + 1 < len(self.ks):
                 on_vertices = self.dense_last and t + 2 == len(self.ks)
-                part = partial(embed, dense=on_vertices)
-                emb = [run.submit(part, d, Y) for d, Y in zip(data, Ys, strict=True)]
+                if on_vertices:
+                    full = partial(embed, dense=True)
+                    emb = [run.submit(full, d, Y) for d, Y in zip(data, Ys, strict=True)]
+                else:
+                    emb = [
+                        run.submit(embed_samples, f, Y) for f, Y in zip(factors, Ys, strict=True)
+                    ]
                 nn = {
                     (i, j): run.submit(mutual_nearest_neighbors, emb[i], emb[j]) for i, j in pairs
                 }
@@ -284,17 +303,18 @@ class ConsistentZoomOut:
 
 def _encode_from_pair(
     pinv_i: np.ndarray,
-    target: SampledBasis,
+    target: SampledBasis | SampleFactor,
     pair_maps: tuple[np.ndarray, np.ndarray],
     side: int,
-    on_vertices: bool,
     k: int,
 ) -> np.ndarray:
-    """:func:`encode_edge` with the images given by the maps of the pair ``(a, b)``, ``a < b``
-    (:func:`mutual_nearest_neighbors`; ``side`` 0 for ``a -> b``, 1 for ``b -> a``), between
-    all vertices or between the samples."""
-    images = pair_maps[side] if on_vertices else target.samples[pair_maps[side]]
-    return encode_edge(pinv_i, target, images, k)
+    """Eq. (1) with the images given by the maps of the pair ``(a, b)``, ``a < b``
+    (:func:`mutual_nearest_neighbors`; ``side`` 0 for ``a -> b``, 1 for ``b -> a``):
+    between all vertices (:func:`encode_edge`, ``target`` a :class:`SampledBasis`) or
+    between the samples (:func:`encode_on_samples`, ``target`` a :class:`SampleFactor`)."""
+    if isinstance(target, SampleFactor):
+        return encode_on_samples(pinv_i, target, pair_maps[side], k)
+    return encode_edge(pinv_i, target, pair_maps[side], k)
 
 
 def symmetrize(fmaps: Mapping[tuple[int, int], np.ndarray]) -> dict[tuple[int, int], np.ndarray]:

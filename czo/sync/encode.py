@@ -1,7 +1,10 @@
 """Encoding point-wise maps by Eq. (1), per shape and per edge.
 
 The per-shape pseudo-inverses of the sampled bases are computed once per dimension ``k``;
-encoding one edge is then one ``(k, n_samples) x (n_samples, k)`` product.  The task
+encoding one edge is then one ``(k, n_samples) x (n_samples, k)`` product.  Across the
+dimensions of one refinement the samples' basis rows and their least-squares factor are
+computed once per shape (:func:`sample_factor`, from one ``K x K`` Gram matrix): the
+pseudo-inverse at every ``k <= K`` is a product of leading blocks (:func:`factor_pinv`).  The task
 functions take only the data of the shapes they touch (a :class:`SampledBasis` each), so a
 cluster receives each shape's data once (:mod:`czo.parallel`, :mod:`czo.cluster`).
 """
@@ -11,12 +14,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
+from czo.errors import MeshError
 from czo.geometry.shape import Shape
-from czo.maps.convert import fmap_from_p2p, pinv_lstsq, pinv_mass
+from czo.maps.convert import check_gram, fmap_from_p2p, pinv_lstsq, pinv_mass
 
 __all__ = [
     "SampledBasis",
+    "SampleFactor",
+    "sample_factor",
+    "factor_pinv",
+    "encode_on_samples",
+    "embed_samples",
     "sample_pinv",
     "basis_pinv",
     "basis_pinv_mass",
@@ -55,6 +65,67 @@ class SampledBasis:
         return cls(shape.name, shape.basis.evecs[:, :k], shape.basis.mass, shape.samples)
 
 
+@dataclass(frozen=True, eq=False)
+class SampleFactor:
+    """The samples' basis rows of one shape and their least-squares factor, for every ``k``.
+
+    With ``A = Phi[samples, :K]`` and the Cholesky factor ``A^T A = R^T R`` (``R`` upper
+    triangular), ``Q = A R^{-1}`` has orthonormal columns, and for every ``k <= K`` the
+    leading blocks factor the first ``k`` columns: ``A[:, :k] = Q[:, :k] R[:k, :k]``.  So
+    ``A[:, :k]^+ = R^{-1}[:k, :k] Q[:, :k]^T`` (:func:`factor_pinv`) without refactorising.
+
+    Attributes
+    ----------
+    name : shape name (for messages).
+    rows : ``(n_samples, K)`` ``A = Phi[samples, :K]``, C-contiguous.
+    q : ``(n_samples, K)`` ``Q = A R^{-1}``, or ``None`` when the samples do not determine
+        all ``K`` eigenfunctions (then :func:`factor_pinv` factorises each ``k`` anew and
+        raises at the first ``k`` they do not determine, as :func:`basis_pinv` does).
+    r_inv : ``(K, K)`` upper triangular ``R^{-1}``, or ``None`` with ``q``.
+    """
+
+    name: str
+    rows: np.ndarray
+    q: np.ndarray | None
+    r_inv: np.ndarray | None
+
+
+def sample_factor(data: SampledBasis) -> SampleFactor:
+    """:class:`SampleFactor` of a shape's samples: one ``K x K`` Gram matrix, its Cholesky
+    factor and the triangular inverse, ``O(n_samples K^2)`` once per refinement.
+
+    The conditioning check of :func:`czo.maps.convert.check_gram` runs once, at ``K``: the
+    eigenvalues of a leading block of a Gram matrix lie between the extreme eigenvalues of
+    the whole (Cauchy interlacing), so every ``k <= K`` passes when ``K`` does.
+    """
+    rows = np.ascontiguousarray(data.evecs[data.samples])
+    gram = rows.T @ rows
+    try:
+        check_gram(gram, rows.shape[0], f"shape {data.name!r}")
+    except MeshError:
+        return SampleFactor(data.name, rows, None, None)
+    r_inv = scipy.linalg.solve_triangular(
+        np.linalg.cholesky(gram).T, np.eye(gram.shape[0]), lower=False
+    )
+    return SampleFactor(data.name, rows, rows @ r_inv, r_inv)
+
+
+def factor_pinv(factor: SampleFactor, k: int) -> np.ndarray:
+    """Least-squares pseudo-inverse of ``Phi[samples, :k]``, ``(k, n_samples)``, from the
+    leading blocks of ``factor``: ``R^{-1}[:k, :k] Q[:, :k]^T`` (equal to :func:`basis_pinv`
+    up to rounding).
+
+    Raises
+    ------
+    MeshError
+        When the samples do not determine the first ``k`` eigenfunctions (the message of
+        :func:`czo.maps.convert.pinv_lstsq`, naming the shape).
+    """
+    if factor.q is None:
+        return pinv_lstsq(factor.rows[:, :k], f"shape {factor.name!r}")
+    return factor.r_inv[:k, :k] @ factor.q[:, :k].T
+
+
 def sample_pinv(shape: Shape, k: int) -> np.ndarray:
     """Least-squares pseudo-inverse of ``Phi[samples, :k]``, shape ``(k, n_samples)``.
 
@@ -89,6 +160,27 @@ def encode_edge(pinv_i: np.ndarray, target: SampledBasis, images: np.ndarray, k:
     images : ``(p,)`` int, the vertex of ``S_j`` each of those points of ``S_i`` maps to.
     """
     return fmap_from_p2p(images, target.evecs[:, :k], pinv_i)
+
+
+def encode_on_samples(
+    pinv_i: np.ndarray, target: SampleFactor, images: np.ndarray, k: int
+) -> np.ndarray:
+    """Eq. (1) from a map between samples: ``C_ji = Phi_i^+ Pi_ij Phi_j``, ``(k, k)``.
+
+    Parameters
+    ----------
+    pinv_i : ``(k, n_samples_i)`` from :func:`factor_pinv` of the source ``S_i``.
+    target : the :class:`SampleFactor` of the target ``S_j``.
+    images : ``(n_samples_i,)`` int, the SAMPLE of ``S_j`` (an index into its samples) each
+        sample of ``S_i`` maps to.
+    """
+    return fmap_from_p2p(images, target.rows[:, :k], pinv_i)
+
+
+def embed_samples(factor: SampleFactor, Y: np.ndarray) -> np.ndarray:
+    """``Psi = Phi[samples, :k] Y`` on the samples, ``(n_samples, m)``; ``Y`` is ``(k, m)``
+    (:func:`embed` without gathering the rows)."""
+    return factor.rows[:, : Y.shape[0]] @ Y
 
 
 def embed(data: SampledBasis, Y: np.ndarray, *, dense: bool = False) -> np.ndarray:

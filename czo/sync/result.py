@@ -79,16 +79,20 @@ class CZOResult:
         *,
         vertices: np.ndarray | None = None,
         n_jobs: int | None = None,
+        dtype: type = np.float32,
     ) -> np.ndarray:
         """Map ``T_ij : S_i -> S_j`` for any pair, by Eq. (5).
 
         Returns the dense map (int ``(n_i,)``), or with ``vertices`` (int ``(p,)``, vertices
         of ``S_i``) only their images (int ``(p,)``), searching just those rows; ``n_jobs``
-        threads for the search (:func:`czo.maps.knn.nearest_neighbors`).
+        threads for the search (:func:`czo.maps.knn.nearest_neighbors`).  The search runs
+        in ``dtype``: float32 by default (the precision the result file stores the
+        embeddings in; twice as fast as float64, and measured harmless: docs/benchmarks.md,
+        "bench-peers"), ``np.float64`` for the exact minimiser of the stored embeddings.
         """
         a, b = self.index(i), self.index(j)
         emb_i = self.embeddings[a] if vertices is None else self.embeddings[a][vertices]
-        return p2p_from_embeddings(emb_i, self.embeddings[b], n_jobs=n_jobs)
+        return p2p_from_embeddings(emb_i, self.embeddings[b], n_jobs=n_jobs, dtype=dtype)
 
     def fmap(self, i: int | str, j: int | str) -> np.ndarray:
         """Functional map ``C_ij = Y_j Y_i^+`` (``(k, k)``): functions of ``S_i`` to ``S_j``.
