@@ -64,7 +64,7 @@ from czo.sync.latent import (
     orthonormalize_columns,
 )
 from czo.sync.result import CZOResult, IterationRecord
-from czo.sync.voting import voting_weights
+from czo.sync.voting import three_cycles, voting_weights
 from czo.sync.zoomout import dimension_schedule
 from czo.timing import Stopwatch
 
@@ -198,6 +198,7 @@ class ConsistentZoomOut:
         ks = self.progress(self.ks) if self.progress is not None else self.ks
         Ys: list[np.ndarray] = []
         latent: LatentEigenvectors | None = None
+        cycles: tuple[list[tuple[int, int]], np.ndarray] | None = None
         for t, k in enumerate(ks):
             watch = Stopwatch()
             # Eq. (1): C_ji from T_ij, stored under the functional direction (j, i).  On every
@@ -234,8 +235,14 @@ class ConsistentZoomOut:
                 fmaps = symmetrize(fmaps)
             watch.lap("symmetrize")
             if self.weighting == "voting":
+                # The same functional edges at every dimension: their 3-cycles once.
+                if cycles is None or cycles[0] != sorted(fmaps):
+                    cycles = (sorted(fmaps), self._cycles(sorted(fmaps)))
                 weights = voting_weights(
-                    fmaps, max_cycles_per_edge=self.max_cycles_per_edge, seed=self.seed
+                    fmaps,
+                    max_cycles_per_edge=self.max_cycles_per_edge,
+                    seed=self.seed,
+                    cycles=cycles[1],
                 )
             else:
                 weights = dict.fromkeys(fmaps, 1.0)
@@ -273,6 +280,10 @@ class ConsistentZoomOut:
             history=history,
             params=self.get_params(),
         )
+
+    def _cycles(self, edges: list[tuple[int, int]]) -> np.ndarray:
+        """The 3-cycles that voting weighs the functional ``edges`` by (:func:`three_cycles`)."""
+        return three_cycles(edges, max_cycles_per_edge=self.max_cycles_per_edge, seed=self.seed)
 
     def _latent_bases(
         self,

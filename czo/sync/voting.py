@@ -72,6 +72,21 @@ def three_cycles(
     return cyc[np.sort(keep)]
 
 
+def _edge_index(edges: list[tuple[int, int]], cycles: np.ndarray) -> np.ndarray:
+    """Position in ``edges`` of the edges ``a -> b``, ``b -> c``, ``c -> a`` of every cycle
+    ``(a, b, c)``: ``(n_cycles, 3)`` int64 (a lookup table over the shapes, no Python loop)."""
+    n = 1 + max(max(e) for e in edges)
+    table = np.full((n, n), -1, dtype=np.int64)
+    ends = np.array(edges, dtype=np.int64).reshape(-1, 2)
+    table[ends[:, 0], ends[:, 1]] = np.arange(len(edges))
+    a, b, c = cycles.T
+    idx = np.stack([table[a, b], table[b, c], table[c, a]], axis=1)
+    if (idx < 0).any():
+        t = int(np.flatnonzero((idx < 0).any(axis=1))[0])
+        raise KeyError(f"cycle {tuple(int(v) for v in cycles[t])}: an edge has no map")
+    return idx
+
+
 def cycle_costs(
     fmaps: Mapping[tuple[int, int], np.ndarray], cycles: np.ndarray, *, batch: int = 512
 ) -> np.ndarray:
@@ -81,14 +96,13 @@ def cycle_costs(
     """
     if len(cycles) == 0:
         return np.zeros(0)
-    k = next(iter(fmaps.values())).shape[0]
-    eye = np.eye(k)
+    edges = sorted(fmaps)
+    stacked = np.stack([fmaps[e] for e in edges])  # (n_edges, k, k), once
+    idx = _edge_index(edges, cycles)
+    eye = np.eye(stacked.shape[1])
     out = np.empty(len(cycles))
     for s in range(0, len(cycles), batch):
-        cyc = cycles[s : s + batch]
-        ab = np.stack([fmaps[(a, b)] for a, b, _ in cyc])
-        bc = np.stack([fmaps[(b, c)] for _, b, c in cyc])
-        ca = np.stack([fmaps[(c, a)] for a, _, c in cyc])
+        ab, bc, ca = (stacked[idx[s : s + batch, t]] for t in range(3))
         prod = ca @ (bc @ ab) - eye
         out[s : s + batch] = np.sqrt(np.einsum("tij,tij->t", prod, prod))
     return out
@@ -99,10 +113,21 @@ def voting_weights(
     *,
     max_cycles_per_edge: int | None = 50,
     seed: int = 0,
+    cycles: np.ndarray | None = None,
 ) -> dict[tuple[int, int], float]:
-    """Weight ``omega_ij`` in ``(0, 1]`` for every functional map ``C_ij`` of the network."""
+    """Weight ``omega_ij`` in ``(0, 1]`` for every functional map ``C_ij`` of the network.
+
+    Parameters
+    ----------
+    fmaps : ``{(i, j): C_ij}``, all ``(k, k)``.
+    max_cycles_per_edge, seed : the cycles' sample (:func:`three_cycles`).
+    cycles : ``(n_cycles, 3)``, :func:`three_cycles` of ``sorted(fmaps)`` with these
+        settings, when the caller already has it (a refinement weighs the same edges at
+        every dimension); computed here when ``None``.
+    """
     edges = sorted(fmaps)
-    cycles = three_cycles(edges, max_cycles_per_edge=max_cycles_per_edge, seed=seed)
+    if cycles is None:
+        cycles = three_cycles(edges, max_cycles_per_edge=max_cycles_per_edge, seed=seed)
     if len(cycles) == 0:
         return dict.fromkeys(edges, 1.0)
     costs = cycle_costs(fmaps, cycles)
@@ -116,11 +141,8 @@ def voting_weights(
         # The LP is homogeneous (x scales with the costs, d = x / scale does not): scale
         # the costs by a power of two (exact) so the LP's coefficients stay near 1.
         costs = np.ldexp(costs, -int(np.round(np.log2(costs.max()))))
-    col = {e: t for t, e in enumerate(edges)}
     rows = np.repeat(np.arange(len(cycles)), 3)
-    cols = np.array(
-        [col[e] for a, b, c in cycles for e in ((a, b), (b, c), (c, a))], dtype=np.int64
-    )
+    cols = _edge_index(edges, cycles).ravel()
     # linprog wants A_ub x <= b_ub, so the cycle constraints are negated.
     A = sp.csr_matrix((-np.ones(len(cols)), (rows, cols)), shape=(len(cycles), len(edges)))
     res = linprog(np.ones(len(edges)), A_ub=A, b_ub=-costs, bounds=(0, None), method="highs")
