@@ -601,9 +601,9 @@ if where == "write":
     results.atomic_write = atomic_write
 else:  # in a worker thread, during the refinement
     call = consistent.mutual_nearest_neighbors
-    def nn(*args):
+    def nn(*args, **kwargs):
         os.kill(os.getpid(), sig)
-        return call(*args)
+        return call(*args, **kwargs)
     consistent.mutual_nearest_neighbors = nn
 sys.exit(main(sys.argv[3:]))
 """

@@ -69,3 +69,18 @@ def test_bad_shapes():
         nearest_neighbors(np.zeros((3, 2)), np.zeros((3, 4)))
     with pytest.raises(ValueError, match="no points"):
         nearest_neighbors(np.zeros((3, 2)), np.zeros((0, 2)))
+
+
+def test_mutual_in_float32_picks_a_neighbour_as_near_as_float64():
+    rng = np.random.default_rng(6)
+    # Sizes straddle the float32 row tile (2 MiB / (4 bytes x 700) = 748 rows).
+    X = rng.standard_normal((1600, 50))
+    Y = rng.standard_normal((700, 50))
+    x_to_y, y_to_x = mutual_nearest_neighbors(X, Y, dtype=np.float32)
+    d = cdist(X, Y)
+    for got, dist in ((x_to_y, d), (y_to_x, d.T)):
+        exact = dist.argmin(axis=1)
+        assert (got == exact).mean() > 0.99
+        # Where the float32 search differs, its choice is a near-tie of the exact one.
+        rows = np.arange(len(got))
+        np.testing.assert_allclose(dist[rows, got], dist[rows, exact], rtol=1e-5)

@@ -117,7 +117,9 @@ def nearest_neighbors(
     return idx, np.sqrt(np.einsum("ij,ij->i", diff, diff))
 
 
-def mutual_nearest_neighbors(X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def mutual_nearest_neighbors(
+    X: np.ndarray, Y: np.ndarray, *, dtype: type = np.float64
+) -> tuple[np.ndarray, np.ndarray]:
     """Nearest neighbours both ways from one score matrix (half the work of two searches).
 
     The scores ``||y||^2 - 2 x.y`` come from one GEMM per tile of query rows, with the norms
@@ -128,6 +130,8 @@ def mutual_nearest_neighbors(X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, 
     Parameters
     ----------
     X : (n_x, d), Y : (n_y, d)
+    dtype : arithmetic of the scores: np.float64 (exact up to rounding of the expansion) or
+        np.float32 (faster; near-ties may go the other way).
 
     Returns
     -------
@@ -138,21 +142,22 @@ def mutual_nearest_neighbors(X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, 
     Y = np.asarray(Y, dtype=np.float64)
     if X.ndim != 2 or Y.ndim != 2 or X.shape[1] != Y.shape[1]:
         raise ValueError(f"mutual_nearest_neighbors: shapes {X.shape} and {Y.shape} differ")
+    dtype = np.dtype(dtype)
     n_x, d = X.shape
     n_y = Y.shape[0]
-    Ya = np.empty((d + 1, n_y))
+    Ya = np.empty((d + 1, n_y), dtype=dtype)
     Ya[:d] = -2.0 * Y.T
     Ya[d] = np.einsum("ij,ij->i", Y, Y)
-    Xa = np.empty((n_x, d + 1))
+    Xa = np.empty((n_x, d + 1), dtype=dtype)
     Xa[:, :d] = X
     Xa[:, d] = 1.0
-    xx = np.einsum("ij,ij->i", X, X)
-    rows = max(8, _TILE_BYTES // (8 * max(n_y, 1)))
-    buf = np.empty((min(rows, n_x), n_y))
+    xx = np.einsum("ij,ij->i", X, X).astype(dtype)
+    rows = max(8, _TILE_BYTES // (dtype.itemsize * max(n_y, 1)))
+    buf = np.empty((min(rows, n_x), n_y), dtype=dtype)
     cols = np.arange(n_y)
     x_to_y = np.empty(n_x, dtype=np.int64)
     y_to_x = np.zeros(n_y, dtype=np.int64)
-    best = np.full(n_y, np.inf)
+    best = np.full(n_y, np.inf, dtype=dtype)
     for start in range(0, n_x, rows):
         stop = min(start + rows, n_x)
         block = buf[: stop - start]

@@ -261,9 +261,9 @@ class ConsistentZoomOut:
                     emb = [
                         run.submit(embed_samples, f, Y) for f, Y in zip(factors, Ys, strict=True)
                     ]
-                nn = {
-                    (i, j): run.submit(mutual_nearest_neighbors, emb[i], emb[j]) for i, j in pairs
-                }
+                # float32 on every vertex, float64 on the samples (measured: docs/benchmarks.md).
+                dtype = np.float32 if on_vertices else np.float64
+                nn = {(i, j): run.submit(_pair_maps, emb[i], emb[j], dtype) for i, j in pairs}
                 # Wait, so that the stage is timed; the maps stay where they were computed.
                 run.wait(list(nn.values()))
                 del emb
@@ -310,6 +310,15 @@ class ConsistentZoomOut:
         )
         Ys = canonicalize(latent.bases(), [s.basis.evals[:k] for s in shapes])
         return (Ys if consistent else [Y[:, :m] for Y in Ys]), latent
+
+
+def _pair_maps(emb_a: np.ndarray, emb_b: np.ndarray, dtype: type) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (5) both ways between the embeddings of a pair (:func:`mutual_nearest_neighbors`)
+    with scores in ``dtype``.  The refinement searches the dense step before the last
+    dimension in float32 (twice as fast; maps and metrics unchanged within 0.005e-3 on
+    camel_gallop and TOSCA_r horse) and the samples in float64 (float32 there moved
+    camel_gallop's bijectivity and 3-cycle error by 0.5e-3): docs/benchmarks.md."""
+    return mutual_nearest_neighbors(emb_a, emb_b, dtype=dtype)
 
 
 def _encode_from_pair(
