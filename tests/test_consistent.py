@@ -220,10 +220,29 @@ def test_dense_last_encodes_the_last_dimension_from_dense_maps(collection, refin
 def test_symmetrize_keeps_the_map_closer_to_identity():
     near = np.eye(3) + 0.01
     far = np.eye(3) * -1.0
-    out = symmetrize({(0, 1): far, (1, 0): near, (1, 2): near})
+    out = symmetrize({(0, 1): far, (1, 0): near, (1, 2): near}, "identity")
     np.testing.assert_array_equal(out[(0, 1)], near.T)
     np.testing.assert_array_equal(out[(1, 0)], near)
     np.testing.assert_array_equal(out[(2, 1)], near.T)  # one-way edge gets its reverse
+
+
+def test_symmetrize_by_orthogonality_ignores_eigenfunction_signs():
+    # An exact isometry whose shapes' first eigenfunctions have opposite signs, against a
+    # noisy map with the same signs: only the orthogonality defect prefers the isometry.
+    rng = np.random.default_rng(0)
+    signs = np.diag([1.0, -1.0, 1.0, -1.0])
+    noisy = np.eye(4) + 0.2 * rng.standard_normal((4, 4))
+    fmaps = {(0, 1): signs, (1, 0): noisy}
+    out = symmetrize(fmaps, "orthogonality")
+    np.testing.assert_array_equal(out[(0, 1)], signs)
+    np.testing.assert_array_equal(out[(1, 0)], signs.T)
+    out = symmetrize(fmaps)  # default: "identity", Algorithm 1 as printed
+    np.testing.assert_array_equal(out[(1, 0)], noisy)
+    np.testing.assert_array_equal(out[(0, 1)], noisy.T)
+    with pytest.raises(ValueError, match="orthogonality"):
+        symmetrize(fmaps, "closest")
+    with pytest.raises(ValueError, match="symmetrize_by"):
+        ConsistentZoomOut(symmetrize_by="closest")
 
 
 def test_pairwise_czo_beats_zoomout_both_ways(collection):

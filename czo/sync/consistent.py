@@ -68,6 +68,9 @@ from czo.sync.voting import three_cycles, voting_weights
 from czo.sync.zoomout import dimension_schedule
 from czo.timing import Stopwatch
 
+SYMMETRIZE_BY = ("orthogonality", "identity")
+"""Rules of :func:`symmetrize` for the map a pair keeps."""
+
 
 class ConsistentZoomOut:
     """Consistent ZoomOut refinement of a map network.
@@ -77,6 +80,11 @@ class ConsistentZoomOut:
     k_init, k_final, step : spectral dimension schedule (paper: 20 -> 100 step 5 for
         near-isometric collections, 30 -> 80 step 2 for heterogeneous ones).
     iso : CZO-iso (step 1 of Algorithm 1) when True, plain CZO when False.
+    symmetrize_by : which map of a pair CZO-iso keeps (:func:`symmetrize`):
+        ``"identity"`` (default) the one closer to the identity, ``||C - I||_F``, as
+        Algorithm 1 is printed; ``"orthogonality"`` the one with the smaller
+        ``||C^T C - I||_F``, as pyFM 1.3.1 does (better bijectivity on camel_gallop, but a
+        partly flipped TOSCA_r centaur: docs/benchmarks.md).
     latent_fraction : fraction of the CCLB kept (paper: 0.9).
     latent_truncation : ``"consistent"`` (default): the CCLB of the ``floor(0.9 k)`` most
         consistent latent directions; ``"canonical"``: the first ``floor(0.9 k)`` columns
@@ -115,6 +123,7 @@ class ConsistentZoomOut:
         k_final: int = 100,
         step: int = 5,
         iso: bool = True,
+        symmetrize_by: str = "identity",
         latent_fraction: float = 0.9,
         latent_truncation: str = "consistent",
         dense_last: bool = True,
@@ -134,10 +143,16 @@ class ConsistentZoomOut:
             raise ValueError(
                 f"latent_truncation must be 'consistent' or 'canonical', got {latent_truncation!r}"
             )
+        if symmetrize_by not in SYMMETRIZE_BY:
+            raise ValueError(
+                f"symmetrize_by must be one of {', '.join(map(repr, SYMMETRIZE_BY))}, "
+                f"got {symmetrize_by!r}"
+            )
         if weighting not in ("voting", "uniform"):
             raise ValueError(f"weighting must be 'voting' or 'uniform', got {weighting!r}")
         self.k_init, self.k_final, self.step = k_init, k_final, step
         self.iso = iso
+        self.symmetrize_by = symmetrize_by
         self.latent_fraction = latent_fraction
         self.latent_truncation = latent_truncation
         self.dense_last = bool(dense_last)
@@ -156,6 +171,7 @@ class ConsistentZoomOut:
             "k_final": self.k_final,
             "step": self.step,
             "iso": self.iso,
+            "symmetrize_by": self.symmetrize_by,
             "latent_fraction": self.latent_fraction,
             "latent_truncation": self.latent_truncation,
             "dense_last": self.dense_last,
@@ -232,7 +248,7 @@ class ConsistentZoomOut:
             del pinvs, tasks
             watch.lap("encode")
             if self.iso:
-                fmaps = symmetrize(fmaps)
+                fmaps = symmetrize(fmaps, self.symmetrize_by)
             watch.lap("symmetrize")
             if self.weighting == "voting":
                 # The same functional edges at every dimension: their 3-cycles once.
@@ -337,24 +353,44 @@ def _encode_from_pair(
     return encode_edge(pinv_i, target, pair_maps[side], k)
 
 
-def symmetrize(fmaps: Mapping[tuple[int, int], np.ndarray]) -> dict[tuple[int, int], np.ndarray]:
+def symmetrize(
+    fmaps: Mapping[tuple[int, int], np.ndarray], by: str = "identity"
+) -> dict[tuple[int, int], np.ndarray]:
     """Step (1) of Algorithm 1: restrict each pair to ``C_ij = C_ji^T``.
 
-    For a pair with both maps, the one closer to the identity (Frobenius) is kept and the
-    other becomes its transpose; a map without its reverse gets the transpose as reverse.
+    For a pair with both maps one is kept and the other becomes its transpose; a map without
+    its reverse gets the transpose as reverse.
+
+    Parameters
+    ----------
+    fmaps : ``{(i, j): C_ij}``, each ``(k, k)``.
+    by : ``"identity"``: keep the map with the smaller ``||C - I||_F`` (Algorithm 1 as
+        printed); ``"orthogonality"``: the one with the smaller ``||C^T C - I||_F`` (pyFM
+        1.3.1).  The orthogonality defect does not depend on the arbitrary signs of the
+        eigenfunctions (``C -> S_j C S_i`` for sign matrices ``S``), the distance to the
+        identity does.  Measured (× 10⁻³, docs/benchmarks.md): with ``"orthogonality"``
+        camel_gallop's bijectivity 7.62 -> 6.86 and 3-cycle 10.85 -> 10.05, TOSCA_r horse
+        13.0 -> 13.0, but TOSCA_r centaur 15.6 -> 44.8 (partly flipped, as pyFM's 40.3 on
+        the same input): the default stays ``"identity"``.
     """
+    if by not in SYMMETRIZE_BY:
+        raise ValueError(f"symmetrize: by must be one of {SYMMETRIZE_BY}, got {by!r}")
     out = dict(fmaps)
     for i, j in fmaps:
         if (j, i) not in fmaps:
             out[(j, i)] = fmaps[(i, j)].T.copy()
         elif i < j:
             C_ij, C_ji = fmaps[(i, j)], fmaps[(j, i)]
-            eye = np.eye(C_ij.shape[0])
-            if np.linalg.norm(C_ij - eye) <= np.linalg.norm(C_ji - eye):
+            if _defect(C_ij, by) <= _defect(C_ji, by):
                 out[(j, i)] = C_ij.T.copy()
             else:
                 out[(i, j)] = C_ji.T.copy()
     return out
+
+
+def _defect(C: np.ndarray, by: str) -> float:
+    eye = np.eye(C.shape[1])
+    return float(np.linalg.norm(C.T @ C - eye if by == "orthogonality" else C - eye))
 
 
 def pairwise_czo(
