@@ -126,7 +126,12 @@ def fmap_from_p2p(p2p_ji: np.ndarray, evecs_i: np.ndarray, pinv_j: np.ndarray) -
 
 
 def p2p_from_fmap(
-    fmap_ij: np.ndarray, evecs_i: np.ndarray, evecs_j: np.ndarray, *, n_jobs: int | None = None
+    fmap_ij: np.ndarray,
+    evecs_i: np.ndarray,
+    evecs_j: np.ndarray,
+    *,
+    n_jobs: int | None = None,
+    dtype: type = np.float64,
 ) -> np.ndarray:
     """Eq. (2): ``T_ji`` from ``C_ij`` by nearest neighbours.
 
@@ -136,6 +141,9 @@ def p2p_from_fmap(
         Functional map from ``S_i`` to ``S_j``.
     evecs_i : (n_i, k_i)
     evecs_j : (n_j, k_j)
+    n_jobs : threads of the search (:func:`czo.maps.knn.nearest_neighbors`).
+    dtype : arithmetic of the search: np.float64 (exact) or np.float32 (about twice as
+        fast; near-ties may go the other way).
 
     Returns
     -------
@@ -143,7 +151,9 @@ def p2p_from_fmap(
         ``T_ji(p) = argmin_q || C_ij Phi_i(q) - Phi_j(p) ||``.
     """
     k_j, k_i = fmap_ij.shape
-    return nearest_neighbors(evecs_j[:, :k_j], evecs_i[:, :k_i] @ fmap_ij.T, n_jobs=n_jobs)
+    return nearest_neighbors(
+        evecs_j[:, :k_j], evecs_i[:, :k_i] @ fmap_ij.T, n_jobs=n_jobs, dtype=dtype
+    )
 
 
 def p2p_from_embeddings(

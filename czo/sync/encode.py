@@ -24,6 +24,7 @@ __all__ = [
     "SampledBasis",
     "SampleFactor",
     "sample_factor",
+    "factor_rows",
     "factor_pinv",
     "encode_on_samples",
     "embed_samples",
@@ -76,7 +77,7 @@ class SampleFactor:
 
     Attributes
     ----------
-    name : shape name (for messages).
+    where : what the rows are, starting error messages (e.g. ``"shape 'cat0'"``).
     rows : ``(n_samples, K)`` ``A = Phi[samples, :K]``, C-contiguous.
     q : ``(n_samples, K)`` ``Q = A R^{-1}``, or ``None`` when the samples do not determine
         all ``K`` eigenfunctions (then :func:`factor_pinv` factorises each ``k`` anew and
@@ -84,30 +85,36 @@ class SampleFactor:
     r_inv : ``(K, K)`` upper triangular ``R^{-1}``, or ``None`` with ``q``.
     """
 
-    name: str
+    where: str
     rows: np.ndarray
     q: np.ndarray | None
     r_inv: np.ndarray | None
 
 
 def sample_factor(data: SampledBasis) -> SampleFactor:
-    """:class:`SampleFactor` of a shape's samples: one ``K x K`` Gram matrix, its Cholesky
-    factor and the triangular inverse, ``O(n_samples K^2)`` once per refinement.
+    """:func:`factor_rows` of a shape's samples, ``Phi[samples, :K]``."""
+    return factor_rows(data.evecs[data.samples], f"shape {data.name!r}")
+
+
+def factor_rows(rows: np.ndarray, where: str = "sampled basis") -> SampleFactor:
+    """:class:`SampleFactor` of sampled basis rows ``(n_samples, K)``: one ``K x K`` Gram
+    matrix, its Cholesky factor and the triangular inverse, ``O(n_samples K^2)`` once for
+    every ``k <= K``.
 
     The conditioning check of :func:`czo.maps.convert.check_gram` runs once, at ``K``: the
     eigenvalues of a leading block of a Gram matrix lie between the extreme eigenvalues of
     the whole (Cauchy interlacing), so every ``k <= K`` passes when ``K`` does.
     """
-    rows = np.ascontiguousarray(data.evecs[data.samples])
+    rows = np.ascontiguousarray(rows)
     gram = rows.T @ rows
     try:
-        check_gram(gram, rows.shape[0], f"shape {data.name!r}")
+        check_gram(gram, rows.shape[0], where)
     except MeshError:
-        return SampleFactor(data.name, rows, None, None)
+        return SampleFactor(where, rows, None, None)
     r_inv = scipy.linalg.solve_triangular(
         np.linalg.cholesky(gram).T, np.eye(gram.shape[0]), lower=False
     )
-    return SampleFactor(data.name, rows, rows @ r_inv, r_inv)
+    return SampleFactor(where, rows, rows @ r_inv, r_inv)
 
 
 def factor_pinv(factor: SampleFactor, k: int) -> np.ndarray:
@@ -122,7 +129,7 @@ def factor_pinv(factor: SampleFactor, k: int) -> np.ndarray:
         :func:`czo.maps.convert.pinv_lstsq`, naming the shape).
     """
     if factor.q is None:
-        return pinv_lstsq(factor.rows[:, :k], f"shape {factor.name!r}")
+        return pinv_lstsq(factor.rows[:, :k], factor.where)
     return factor.r_inv[:k, :k] @ factor.q[:, :k].T
 
 

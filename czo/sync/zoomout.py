@@ -4,7 +4,10 @@ From an initial point-wise map ``T_ij : S_i -> S_j`` the functional map
 ``C_ji = Phi_i^+ Pi_ij Phi_j`` (``(k, k)``, functions of ``S_j`` to ``S_i``) and the map are
 alternately re-estimated while ``k`` grows from ``k_init`` to ``k_final``:
 ``T_ij = NN(rows of Phi_i, rows of Phi_j C_ji^T)`` (Eq. 2), then Eq. (1) at ``k + step``.
-Iterations run on farthest-point samples; the dense map is recovered once at the end.
+Iterations run on farthest-point samples (the least-squares pseudo-inverses at every ``k``
+from one factorisation of the source's sampled basis,
+:func:`czo.sync.encode.factor_rows`); the dense map is recovered once at the end, by a
+float32 search (:func:`czo.maps.knn.nearest_neighbors`).
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ from threadpoolctl import threadpool_limits
 
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis
-from czo.maps.convert import check_p2p, fmap_from_p2p, p2p_from_fmap, pinv_lstsq
+from czo.maps.convert import check_p2p, fmap_from_p2p, p2p_from_fmap
+from czo.sync.encode import factor_pinv, factor_rows
 
 __all__ = ["ZoomOutResult", "zoomout", "dimension_schedule"]
 
@@ -105,14 +109,15 @@ def zoomout(
     fmap_ji = None
     # Small products: one BLAS thread is faster than two fighting over them.
     with threadpool_limits(1):
+        # The least-squares pseudo-inverse at every k from one factorisation.
+        factor = factor_rows(phi_i[:, :k_final], "zoomout source shape")
         for t, k in enumerate(ks):
-            fmap_ji = fmap_from_p2p(
-                p2p_samples, basis_j.evecs[:, :k], pinv_lstsq(phi_i[:, :k], "zoomout source shape")
-            )
+            fmap_ji = fmap_from_p2p(p2p_samples, basis_j.evecs[:, :k], factor_pinv(factor, k))
             if t + 1 < len(ks):
                 sub = p2p_from_fmap(fmap_ji, phi_j_samples, phi_i, n_jobs=n_jobs)
                 p2p_samples = samples_j[sub]
-    dense = p2p_from_fmap(fmap_ji, basis_j.evecs, basis_i.evecs, n_jobs=n_jobs)
+    # The dense map in float32: twice as fast, metrics unchanged (docs/benchmarks.md).
+    dense = p2p_from_fmap(fmap_ji, basis_j.evecs, basis_i.evecs, n_jobs=n_jobs, dtype=np.float32)
     return ZoomOutResult(dense, fmap_ji, time.perf_counter() - t0)
 
 
