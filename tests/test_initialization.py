@@ -17,7 +17,7 @@ from czo.initial_maps.automatic import init_automatic
 from czo.initial_maps.features import ShapeFeatures, shape_features
 from czo.initial_maps.fmap_solve import fmap_from_descriptors, fmap_from_features
 from czo.initial_maps.landmarks import init_from_landmarks
-from czo.initial_maps.network import init_network
+from czo.initial_maps.network import automatic_init, init_network
 from czo.initial_maps.rigid import init_rigid
 from czo.maps.convert import p2p_from_fmap
 from czo.maps.topology import complete_graph
@@ -210,14 +210,15 @@ def test_init_rigid_recovers_rotated_permuted_copy(coll):
 # ---- networks -------------------------------------------------------------------------------
 
 
-def test_init_network_matches_pairwise(coll, bases):
+def test_init_network_matches_its_parts(coll, bases):
     edges = complete_graph(3)
     with ThreadPoolExecutor(2) as pool:
         maps = init_network(coll.meshes, bases, edges, executor=pool)
     assert sorted(maps) == edges
-    for i, j in [(0, 1), (2, 1)]:
-        expected = init_automatic(coll.meshes[i], coll.meshes[j], bases[i], bases[j])
-        np.testing.assert_array_equal(maps[(i, j)], expected)
+    auto = automatic_init(coll.meshes, bases, edges)
+    for i, j in edges:
+        np.testing.assert_array_equal(maps[(i, j)], auto.maps[(i, j)])
+        assert mean_error(coll, i, j, maps[(i, j)]) < 0.04
     landmarks = five_landmarks(coll)
     by_landmarks = init_network(coll.meshes, bases, [(1, 2)], "landmarks", landmarks)
     expected = init_from_landmarks(

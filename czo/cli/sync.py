@@ -20,10 +20,11 @@ from czo.cli.common import (
     parse_topology,
     progress_bar,
 )
+from czo.evaluation.quality import network_map_quality, network_probes, summary_lines
 from czo.evaluation.summary import SUMMARY_VERTICES, network_consistency
 from czo.geometry.shape import prepare_shapes
 from czo.initial_maps.features import DEFAULT_K
-from czo.initial_maps.network import init_network
+from czo.initial_maps.network import automatic_init, init_network
 from czo.io.folders import find_meshes, load_meshes, read_landmark_folder, read_map_folder
 from czo.io.results import ResultMeta, save_result
 from czo.maps.network import MapNetwork
@@ -118,16 +119,17 @@ def _sync(
     )
     watch.lap("bases")
 
+    bases = [s.basis for s in shapes]
+    auto = None
     if network is None:
-        edges = parse_topology(args.topology or "complete", names, [s.basis for s in shapes])
-        maps = init_network(
-            meshes,
-            [s.basis for s in shapes],
-            edges,
-            method=init,
-            landmarks=landmarks,
-            executor=executor,
-        )
+        edges = parse_topology(args.topology or "complete", names, bases)
+        if init == "auto":
+            auto = automatic_init(meshes, bases, edges, executor=executor)
+            maps = auto.maps
+        else:
+            maps = init_network(
+                meshes, bases, edges, method=init, landmarks=landmarks, executor=executor
+            )
         network = MapNetwork.from_shapes(shapes, maps)
         watch.lap("init")
 
@@ -137,6 +139,16 @@ def _sync(
     watch.lap("refine")
     choice = result.params.get("method_choice")
     method = choice["method"] if choice else args.method
+
+    # Ground-truth-free quality of the input and refined maps on the input edges.
+    probes = network_probes(meshes, bases, range(len(meshes)), executor)
+    quality_in = network_map_quality(
+        meshes, bases, network.edges, InputMaps.from_network(network), probes=probes
+    )
+    quality_out = network_map_quality(
+        meshes, bases, network.edges, result, probes=probes, n_jobs=args.jobs
+    )
+    watch.lap("quality")
 
     info = {
         "command": "czo " + " ".join(args.argv),
@@ -154,7 +166,12 @@ def _sync(
         "method": args.method,
         "method_choice": choice,
     }
-    meta = ResultMeta.from_meshes(meshes, paths, network.edges, method=method, info=info)
+    if auto is not None:
+        info["auto_hypotheses"] = auto.chosen_counts()
+        info["auto_overruled"] = len(auto.overruled)
+    meta = ResultMeta.from_meshes(
+        meshes, paths, network.edges, method=method, info=info, quality=quality_out
+    )
     save_result(result, out, meta)
     watch.lap("write")
 
@@ -191,6 +208,14 @@ def _sync(
         f"{format_error(after['cycle']):>9s}"
         f"   ({before['n_cycles']} directed 3-cycles of edges)"
     )
+    for line in summary_lines(quality_in, quality_out, names, out):
+        print(line)
+    if auto is not None:
+        counts = ", ".join(f"{k} {v}" for k, v in auto.chosen_counts().items())
+        print(
+            f"automatic maps: hypotheses chosen {counts}; the network overruled "
+            f"{len(auto.overruled)} edges' own best"
+        )
     print(
         "errors: Euclidean distance on unit-area shapes, at up to "
         f"{SUMMARY_VERTICES} seeded vertices per shape"

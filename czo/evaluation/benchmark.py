@@ -13,7 +13,12 @@ dataset's test pairs (or on every input edge when the dataset names none):
 * ``bijectivity``: mean of ``||x_p - x_{T_ji(T_ij(p))}|| / sqrt(area)`` over the pairs;
 * ``cycle``: the same for compound maps around seeded random 3-cycles of shapes;
 * per-stage runtimes of the refinement (bases and initial maps timed separately);
-* ``pairs``: the error, symmetric error and bijectivity of every test pair.
+* ``pairs``: the error, symmetric error and bijectivity of every test pair;
+* ``quality``: the ground-truth-free quality signal (:mod:`czo.evaluation.quality`) of
+  every method's maps on the test pairs against their true errors (Spearman rank
+  correlation, flag rates, per-pair lists), with ground truth;
+* ``init_choice``: with ``init="auto"``, how many edges took each hypothesis and how many
+  the network overruled (:mod:`czo.initial_maps.hypotheses`).
 
 Only the shapes joined to the test pairs by initial maps are refined: a shape without any
 map is left out (it would be an isolated node of the network), and test pairs that no chain
@@ -37,6 +42,7 @@ import numpy as np
 from czo.datasets.described import Dataset, load_dataset
 from czo.errors import DatasetError
 from czo.evaluation.evaluate import Evaluation, GroundTruth, evaluate
+from czo.evaluation.quality import benchmark_quality
 from czo.geometry.shape import Shape, prepare_shapes
 from czo.maps.network import MapNetwork
 from czo.maps.result import InputMaps, MapResult
@@ -127,18 +133,21 @@ def _joined_shapes(coll: str, names: list[str], edges, pairs) -> list[str]:
     return [n for n in names if label[idx[n]] == parts[0]]
 
 
-def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | None]:
-    """Initial maps keyed by index pairs, and the landmark lines used (if any)."""
+def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | None, dict]:
+    """Initial maps keyed by index pairs, the landmark lines used (if any), and with
+    ``auto`` how the network chose among the hypotheses (``{"hypotheses", "overruled"}``)."""
     idx = {n: t for t, n in enumerate(names)}
     if config.init in ds.init_map_sets:
-        return {(idx[a], idx[b]): ds.init_map(config.init, a, b) for a, b in edges}, None
-    from czo.initial_maps.network import init_network
+        return {(idx[a], idx[b]): ds.init_map(config.init, a, b) for a, b in edges}, None, {}
+    from czo.initial_maps.network import automatic_init, init_network
 
     meshes = [s.mesh for s in shapes]
     bases = [s.basis for s in shapes]
     ie = [(idx[a], idx[b]) for a, b in edges]
     if config.init == "auto":
-        return init_network(meshes, bases, ie, method="auto"), None
+        auto = automatic_init(meshes, bases, ie)
+        info = {"hypotheses": auto.chosen_counts(), "overruled": len(auto.overruled)}
+        return auto.maps, None, info
     if config.init.startswith("landmarks:"):
         n_lm = int(config.init.split(":", 1)[1])
         ids = [ds.gt_ids(n) for n in names]
@@ -150,7 +159,7 @@ def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | 
             shapes[0].mesh.vertices[ids[0][:n_points]], n_lm, seed=config.seed
         )
         lms = [x[lines] for x in ids]
-        return init_network(meshes, bases, ie, method="landmarks", landmarks=lms), lines
+        return init_network(meshes, bases, ie, method="landmarks", landmarks=lms), lines, {}
     raise AssertionError("unreachable: init validated by _check_init")
 
 
@@ -289,7 +298,7 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
         progress=_logged(say, f"{coll}: bases", len(meshes)),
     )
     watch.lap("bases")
-    init, lm_lines = _initial_maps(ds, config, names, shapes, edges)
+    init, lm_lines, init_info = _initial_maps(ds, config, names, shapes, edges)
     watch.lap("init")
     network = MapNetwork.from_shapes(shapes, init)
     results: dict[str, MapResult] = {"initial": InputMaps.from_network(network)}
@@ -341,9 +350,19 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
         seed=config.seed,
         progress=lambda text: say(f"{coll}: {text}"),
     )
+    watch.lap("eval")
+    quality = {}
+    if gt is not None:
+        say(f"{coll}: quality signal of {len(pairs)} pairs")
+        quality = benchmark_quality(
+            [s.mesh for s in shapes],
+            [s.basis for s in shapes],
+            results,
+            {m: evals[m].errors for m in results},
+        )
+    watch.lap("quality")
     if maps_dir is not None:
         _save_maps(Path(maps_dir) / coll, ds, config, shapes, network, results)
-    watch.lap("eval")
     return {
         "n_shapes": len(names),
         "n_edges": len(edges),
@@ -351,8 +370,11 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
         "seconds_bases": watch.seconds["bases"],
         "seconds_init": watch.seconds["init"],
         "seconds_eval": watch.seconds["eval"],
+        "seconds_quality": watch.seconds["quality"],
+        "init_choice": init_info,
         "methods": {m: _summary(evals[m], seconds[m], len(edges)) for m in results},
         "pairs": {m: _per_pair(evals[m], pair_ids, names) for m in results},
+        "quality": quality,
         "failed": failed,
         "method_choices": choices,
         "_errors": {m: [e for _, e in evals[m].errors] for m in results},

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from czo.evaluation.metrics import cumulative_curve
+from czo.evaluation.quality import quality_table
 from czo.io.atomic import atomic_write_text
 
 __all__ = ["format_table", "write_report"]
@@ -110,7 +111,7 @@ def format_table(report: dict) -> str:
         lines += ["", *choices]
     if failures:
         lines += ["", *failures]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + quality_table(report)) + "\n"
 
 
 def write_report(report: dict, out_dir: str | Path) -> list[Path]:

@@ -49,6 +49,7 @@ __all__ = [
     "hks",
     "landmark_descriptors",
     "face_normals",
+    "outward_sign",
     "gradient_operator",
     "orientation_operator",
     "orientation_operators",
@@ -198,6 +199,17 @@ def face_normals(mesh: Mesh) -> np.ndarray:
     v = mesh.vertices[mesh.faces]
     n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+def outward_sign(mesh: Mesh) -> float:
+    """``+1.0`` when the faces' winding makes the normals point outward, ``-1.0`` when inward.
+
+    The sign of the signed volume ``sum_t x_0 . (x_1 x x_2) / 6``; on a consistently wound
+    open mesh (a scan with holes) it still tells which side the winding faces.
+    """
+    v = mesh.vertices[mesh.faces]
+    volume = float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum())
+    return -1.0 if volume < 0 else 1.0
 
 
 def gradient_operator(mesh: Mesh) -> sp.csr_matrix:

@@ -1,11 +1,15 @@
-"""Automatic initial maps: descriptor-based functional maps, then Eq. (2).
+"""Automatic initial maps for a pair: descriptor-based functional maps, then Eq. (2).
 
-``T_ij`` comes from solving the reverse problem ``C_ji`` (functions ``S_j -> S_i``), so
-Eq. (2) (:func:`czo.maps.convert.p2p_from_fmap`) is used in its own direction and no
-orthogonality of ``C`` is assumed.
+A descriptor-based map ``T_ij`` comes from solving the reverse problem ``C_ji`` (functions
+``S_j -> S_i``), so Eq. (2) (:func:`czo.maps.convert.p2p_from_fmap`) is used in its own
+direction and no orthogonality of ``C`` is assumed.  :func:`init_automatic` treats the pair
+as a network of its two directions (:func:`czo.initial_maps.hypotheses.automatic_network`):
+hypotheses per direction, chosen by their own cost and by agreeing with the reverse map.
 """
 
 from __future__ import annotations
+
+from concurrent.futures import Executor
 
 import numpy as np
 
@@ -21,6 +25,7 @@ from czo.initial_maps.features import (
     shape_features,
 )
 from czo.initial_maps.fmap_solve import fmap_from_features
+from czo.initial_maps.hypotheses import automatic_network
 from czo.maps.convert import p2p_from_fmap
 
 
@@ -43,23 +48,40 @@ def init_automatic(
     w_lap: float = DEFAULT_W_LAP,
     w_orient: float = DEFAULT_W_ORIENT,
     w_comm: float = DEFAULT_W_COMM,
-    n_jobs: int | None = None,
+    executor: Executor | None = None,
 ) -> np.ndarray:
-    """Initial map ``T_ij : S_i -> S_j`` from WKS and an orientation-preserving functional map.
+    """Initial map ``T_ij : S_i -> S_j`` from WKS and orientation-preserving functional maps.
+
+    Solves both directions, keeps the hypotheses of
+    :func:`czo.initial_maps.hypotheses.automatic_network` for each and returns the one
+    chosen for ``(i, j)``.
 
     Parameters
     ----------
-    mesh_i, mesh_j : consistently oriented (outward) meshes.
+    mesh_i, mesh_j : consistently wound meshes (area-normalised).
     basis_i, basis_j : their bases, at least ``k`` eigenpairs (more sharpen the WKS).
     k : functional map size.
     n_descriptors : WKS bands.
     w_lap, w_orient, w_comm : weights (module docstring).
-    n_jobs : threads of the nearest-neighbour search (1 inside worker pools).
+    executor : where the per-direction tasks run (default: a thread pool over the cores,
+        :func:`czo.parallel.run_tasks`).
 
     Returns
     -------
     p2p_ij : ndarray, shape (n_i,), int64
     """
-    feat_i = shape_features(mesh_i, basis_i, k=k, n_descriptors=n_descriptors)
-    feat_j = shape_features(mesh_j, basis_j, k=k, n_descriptors=n_descriptors)
-    return _p2p_from_features(feat_i, feat_j, n_jobs, w_lap=w_lap, w_orient=w_orient, w_comm=w_comm)
+    feats = [
+        shape_features(m, b, k=k, n_descriptors=n_descriptors)
+        for m, b in ((mesh_i, basis_i), (mesh_j, basis_j))
+    ]
+    auto = automatic_network(
+        [mesh_i, mesh_j],
+        feats,
+        [basis_i, basis_j],
+        [(0, 1), (1, 0)],
+        executor=executor,
+        w_lap=w_lap,
+        w_orient=w_orient,
+        w_comm=w_comm,
+    )
+    return auto.maps[(0, 1)]

@@ -16,6 +16,7 @@ from czo.geometry.descriptors import (
     landmark_descriptors,
     multiplication_operators,
     orientation_operators,
+    outward_sign,
     wks,
 )
 from czo.geometry.mesh import Mesh
@@ -93,7 +94,8 @@ def shape_features(
 
     Parameters
     ----------
-    mesh : consistently oriented mesh of ``basis``.
+    mesh : consistently wound mesh of ``basis`` (outward or inward normals: the orientation
+        operators are taken with outward normals, :func:`czo.geometry.descriptors.outward_sign`).
     basis : Laplace--Beltrami basis with at least ``k`` eigenpairs; the descriptors use all
         of it, the functional map its first ``k``.
     k : functional map size.
@@ -115,7 +117,11 @@ def shape_features(
     orient = mult = None
     if op_step:
         bands = desc[:, ::op_step]
-        orient = _unit_frobenius(orientation_operators(mesh, basis, bands, k=k))
+        # Operators of an inward-wound mesh flip sign; outward_sign makes "direct" mean
+        # orientation-preserving whichever way each mesh's faces are wound.
+        orient = outward_sign(mesh) * _unit_frobenius(
+            orientation_operators(mesh, basis, bands, k=k)
+        )
         mult = _unit_frobenius(multiplication_operators(basis, bands, k=k))
     if landmarks is not None:
         desc = np.hstack([desc, landmark_descriptors(basis, landmarks, n_scales=n_landmark_scales)])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from concurrent.futures import Executor
+from typing import Any
 
 import numpy as np
 
@@ -19,6 +20,7 @@ from czo.initial_maps.features import (
     ShapeFeatures,
     shape_features,
 )
+from czo.initial_maps.hypotheses import DEFAULT_HYPOTHESES, AutomaticMaps, choose_on_network
 from czo.initial_maps.rigid import init_rigid
 from czo.parallel import runner_for
 
@@ -39,15 +41,17 @@ def init_network(
 ) -> dict[tuple[int, int], np.ndarray]:
     """Initial maps on every directed edge of a network.
 
-    Per-shape features (descriptors, operators) are computed once per shape,
-    then one functional map is solved per edge.  Shapes and edges are tasks of ``executor``
-    (:class:`czo.parallel.Runner`: BLAS limited to one thread per task, never nested pools).
+    Per-shape features (descriptors, operators) are computed once per shape, then one
+    functional map is solved per edge.  With ``"auto"`` every edge gets several hypotheses and
+    the network chooses among them (:func:`automatic_init`, which also returns the costs and
+    choices).  Shapes and edges are tasks of ``executor`` (:class:`czo.parallel.Runner`: BLAS
+    limited to one thread per task, never nested pools).
 
     Parameters
     ----------
     meshes : the ``n`` shapes; bases : their bases (not needed for ``"rigid"``).
     edges : directed ``(i, j)`` pairs (:mod:`czo.maps.topology`).
-    method : ``"auto"`` (:func:`init_automatic`), ``"landmarks"``
+    method : ``"auto"`` (hypotheses chosen by the network), ``"landmarks"``
         (:func:`init_from_landmarks`) or ``"rigid"`` (:func:`init_rigid`).
     landmarks : per shape ``(L,)`` vertex ids, consistently ordered (``"landmarks"`` only).
     executor : a :class:`concurrent.futures.Executor` for the per-shape and per-edge tasks
@@ -70,6 +74,18 @@ def init_network(
         raise ValueError(f"method 'landmarks' needs one landmark array per shape ({n})")
     if method != "rigid" and len(bases) != n:
         raise ValueError(f"got {len(bases)} bases for {n} meshes")
+    if method == "auto":
+        return automatic_init(
+            meshes,
+            bases,
+            edges,
+            executor=executor,
+            k=k,
+            n_descriptors=n_descriptors,
+            w_lap=w_lap,
+            w_orient=w_orient,
+            w_comm=w_comm,
+        ).maps
     with runner_for(executor) as run:
         if method == "rigid":
             parts = run.put(list(meshes))
@@ -107,3 +123,44 @@ def _edge_map(
     feat_i: ShapeFeatures, feat_j: ShapeFeatures, weights: dict[str, float]
 ) -> np.ndarray:
     return _p2p_from_features(feat_i, feat_j, 1, **weights)
+
+
+def automatic_init(
+    meshes: Sequence[Mesh],
+    bases: Sequence[Basis],
+    edges: Sequence[tuple[int, int]],
+    *,
+    executor: Executor | Any | None = None,
+    k: int = DEFAULT_K,
+    n_descriptors: int = DEFAULT_N_DESCRIPTORS,
+    hypotheses: Sequence[str] = DEFAULT_HYPOTHESES,
+    **weights: float,
+) -> AutomaticMaps:
+    """``init_network(..., method="auto")`` with the hypotheses, costs and choices.
+
+    Each shape is placed once (:meth:`czo.parallel.Runner.put`) and its features stay where
+    they were computed; each edge's tasks receive only its two shapes' data.
+
+    Parameters
+    ----------
+    meshes, bases, edges, executor, k, n_descriptors : as in :func:`init_network`.
+    hypotheses : candidates per edge (:data:`czo.initial_maps.hypotheses.HYPOTHESES`;
+        ``("fmap",)`` is one descriptor map per edge, no choice).
+    **weights : ``w_lap``, ``w_orient``, ``w_comm`` of the functional map problem.
+
+    Returns
+    -------
+    AutomaticMaps (:mod:`czo.initial_maps.hypotheses`); ``.maps`` is what
+    :func:`init_network` returns.
+    """
+    edges = [(int(i), int(j)) for i, j in edges]
+    used = sorted({s for e in edges for s in e})
+    with runner_for(executor) as run:
+        parts = dict(zip(used, run.put([meshes[s] for s in used]), strict=True))
+        placed = dict(zip(used, run.put([bases[s] for s in used]), strict=True))
+        feats = {
+            s: run.submit(_features, parts[s], placed[s], None, k, n_descriptors) for s in used
+        }
+        return choose_on_network(
+            run, meshes, parts, placed, feats, edges, hypotheses=hypotheses, **weights
+        )

@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 from czo.geometry.mesh import Mesh, vertex_areas
 
 
-def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, scale: bool):
+def fit_similarity(src: np.ndarray, dst: np.ndarray, w: np.ndarray, scale: bool):
     """Weighted similarity ``dst ~ s R src + t`` (Umeyama): returns ``(s, R, t)``."""
     w = w / w.sum()
     mu_s, mu_d = w @ src, w @ dst
@@ -61,7 +61,7 @@ def rigid_icp(
     dist, p2p = tree.query(moved)
     prev = float(w @ dist**2 / w.sum())
     for _ in range(n_iter):
-        s, R, t = _kabsch(src, dst[p2p], w, scale)
+        s, R, t = fit_similarity(src, dst[p2p], w, scale)
         moved = s * src @ R.T + t
         dist, p2p = tree.query(moved)
         err = float(w @ dist**2 / w.sum())

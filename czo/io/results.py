@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from czo.errors import ResultError
+from czo.evaluation.quality import QualityReport
 from czo.geometry.mesh import Mesh, mesh_hash
 from czo.io.atomic import atomic_write
 from czo.maps.result import EdgeMapsResult, InputMaps, MapResult
@@ -78,6 +79,8 @@ class ResultMeta:
         map ``T_ij : S_i -> S_j``.
     method : name of the refinement method (``czo.methods.make_method``).
     info : free-form JSON-serialisable settings (schedule, samples, Laplacian, init, ...).
+    quality : the ground-truth-free quality of the refined maps on the input edges
+        (:class:`czo.evaluation.quality.QualityReport`, the ``quality_*`` keys), or ``None``.
     software_version, format_version, created, kind : filled in by :func:`save_result`
         (``kind``: the file's result kind, ``"embeddings"`` or ``"edge_maps"``).
     """
@@ -90,6 +93,7 @@ class ResultMeta:
     edges: np.ndarray
     method: str = ""
     info: dict = field(default_factory=dict)
+    quality: QualityReport | None = None
     software_version: str = ""
     format_version: int = FORMAT_VERSION
     created: str = ""
@@ -118,6 +122,7 @@ class ResultMeta:
         *,
         method: str = "",
         info: dict | None = None,
+        quality: QualityReport | None = None,
     ) -> ResultMeta:
         """Metadata for area-normalised ``meshes`` loaded from ``paths`` (``None``: no file)."""
         return cls(
@@ -129,6 +134,7 @@ class ResultMeta:
             edges=edges,
             method=method,
             info=dict(info or {}),
+            quality=quality,
         )
 
     def appended(self, mesh: Mesh, path: str | os.PathLike | None, edges) -> ResultMeta:
@@ -142,6 +148,7 @@ class ResultMeta:
             edges=np.vstack([self.edges, np.asarray(edges, dtype=np.int64).reshape(-1, 2)]),
             method=self.method,
             info=dict(self.info),
+            quality=self.quality,
         )
 
 
@@ -199,6 +206,7 @@ def save_result(result: MapResult, path: str | os.PathLike, meta: ResultMeta) ->
         "params": _str(json.dumps(result.params, sort_keys=True)),
         "info": _str(json.dumps(meta.info, sort_keys=True)),
         **result.to_arrays(),
+        **(meta.quality.to_arrays() if meta.quality is not None else {}),
     }
     return atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
@@ -260,6 +268,20 @@ def _text(z: _Archive, key: str) -> str:
     return str(z[key][()])
 
 
+def _quality(z: _Archive, n_shapes: int) -> QualityReport | None:
+    """The ``quality_*`` keys as a report (``None`` when the file has none)."""
+    if "quality_edges" not in z:
+        return None
+    report = QualityReport.from_arrays(z)
+    n_edges = len(report.edges)
+    sizes = {len(report.reversal), len(report.discrepancy), len(report.score)}
+    if sizes != {n_edges} or len(report.shape_score) != n_shapes:
+        raise ResultError("corrupt result file: quality_* arrays of different lengths")
+    if n_edges and (report.edges.min() < 0 or report.edges.max() >= n_shapes):
+        raise ResultError("corrupt result file: quality_edges name shapes that do not exist")
+    return report
+
+
 def _read(z: _Archive, path: Path) -> tuple[MapResult, ResultMeta]:
     if "format" not in z or _text(z, "format") != FORMAT_NAME:
         raise ResultError(f"not a czo result file (no {FORMAT_NAME!r} format marker)")
@@ -287,6 +309,7 @@ def _read(z: _Archive, path: Path) -> tuple[MapResult, ResultMeta]:
         format_version=version,
         created=_text(z, "created"),
         kind=kind,
+        quality=_quality(z, len(z["names"])),
     )
     result = cls.from_arrays(
         z,

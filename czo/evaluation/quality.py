@@ -1,0 +1,546 @@
+"""Ground-truth-free quality of point-wise maps: which maps of a network are likely wrong.
+
+Consistency (bijectivity, cycles) says whether maps agree with each other, not whether they
+are right: a collection can be perfectly consistent with the left and right legs swapped on
+some shapes.  Between near-isometric shapes a wrong map shows in two intrinsic ways, and
+:func:`map_quality` measures both on a map ``T_ij : S_i -> S_j`` (``p2p_ij``, ``(n_i,)``):
+
+* **reversal** -- the fraction of small positively oriented triangles ``(p, q, r)`` of
+  ``S_i`` (three per sample point, corners about ``radius`` apart along the surface) whose
+  images ``(T p, T q, T r)`` on ``S_j`` are negatively oriented with respect to the normals
+  of ``S_j``.  A map is orientation-preserving, so a mirrored map (left <-> right) scores
+  about 1 and a mirrored part (one leg) the fraction of the surface it covers; a good map
+  scores the fraction of triangles that noise or a tear crumples (a few per cent after
+  refinement).
+* **descriptor discrepancy** -- the mean absolute difference between the WKS of each probe
+  vertex and the WKS of its image (each band scaled to unit mean square on its shape).  It is
+  blind to symmetric flips (WKS is intrinsic) but catches maps that send parts to
+  non-corresponding parts (an arm onto a leg, a collapsed map).
+
+Both are measured at the probe's points only (the apexes and corners of its triangles, about
+a thousand vertices per shape), so a result that computes maps row by row (embeddings,
+Eq. 5) costs one nearest-neighbour search of those rows per edge, whatever the mesh size:
+:func:`map_quality_at` takes their images, :func:`map_quality` a dense map.
+
+Both are combined into one **score**, an estimate of the map's mean error in units of
+``sqrt(area)`` (:func:`score_from_measures`: ``3 (reversal + 0.02) discrepancy``), and a map
+is **flagged** when the score exceeds :data:`FLAG_SCORE`.  Per shape, the score is the median
+over the maps from and to it, so a shape whose maps are wrong against most others stands
+out even when every map agrees with the others (the "consistent but wrong" case).
+Calibration and validation against ground truth (Spearman rank correlation with the true
+per-pair error, flag rates): docs/benchmarks.md, "Quality signal".
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+from czo.geometry.descriptors import outward_sign, wks
+from czo.geometry.mesh import Mesh
+from czo.geometry.sampling import farthest_point_sampling
+from czo.geometry.spectral import Basis
+from czo.maps.result import MapResult
+from czo.parallel import runner_for
+
+__all__ = [
+    "QualityProbe",
+    "QualityReport",
+    "FLAG_SCORE",
+    "quality_probe",
+    "map_quality",
+    "map_quality_at",
+    "score_from_measures",
+    "network_map_quality",
+    "network_probes",
+    "summary_lines",
+    "validate_quality",
+    "benchmark_quality",
+    "quality_table",
+]
+
+FLAG_SCORE = 0.1  # a map whose estimated mean error (units of sqrt(area)) exceeds this
+_N_WKS = 50  # WKS bands of the descriptor discrepancy
+_RING = (0.7, 1.4)  # corners of the probe triangles lie this many radii from their apex
+
+
+@dataclass(frozen=True, eq=False)
+class QualityProbe:
+    """Per-shape data of :func:`map_quality`.
+
+    Attributes
+    ----------
+    vertices : ndarray, shape (n, 3)
+    normals : ndarray, shape (n, 3)
+        Area-weighted unit vertex normals, pointing outward.
+    points : ndarray, shape (p,), int64
+        Sorted vertex ids at which a map from this shape is measured: the apexes and corners
+        of the probe triangles.
+    triangles : ndarray, shape (t, 3), int64
+        Positively oriented probe triangles ``(p, q, r)`` as positions in ``points``:
+        ``(x_q - x_p) x (x_r - x_p)`` points along the normal at ``p``.
+    descriptors : ndarray, shape (n, d)
+        WKS, each band scaled to unit mean square over the vertices.
+    """
+
+    vertices: np.ndarray
+    normals: np.ndarray
+    points: np.ndarray
+    triangles: np.ndarray
+    descriptors: np.ndarray
+
+
+def _vertex_normals(mesh: Mesh) -> np.ndarray:
+    v, f = mesh.vertices, mesh.faces
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    vn = np.zeros_like(v)
+    for c in range(3):
+        np.add.at(vn, f[:, c], fn)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+
+
+def _edge_graph(mesh: Mesh) -> sp.csr_matrix:
+    v, f = mesh.vertices, mesh.faces
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    w = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+    g = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(v), len(v))).tocsr()
+    return g.maximum(g.T)
+
+
+def quality_probe(
+    mesh: Mesh,
+    basis: Basis,
+    *,
+    n_points: int = 300,
+    radius: float | None = None,
+    seed: int = 0,
+) -> QualityProbe:
+    """Probe triangles and descriptors of one shape.
+
+    Parameters
+    ----------
+    mesh : consistently wound mesh (outward or inward: normals are taken outward,
+        :func:`czo.geometry.descriptors.outward_sign`), area-normalised.
+    basis : its eigenbasis (the WKS uses all of it).
+    n_points : apexes (farthest-point samples); three triangles each, 120 degrees apart.
+    radius : distance from apex to corners along mesh edges (graph distance); default
+        three mean edge lengths, at least 0.04 (units of ``sqrt(area)``).
+    seed : seed of the farthest-point sampling.
+
+    Returns
+    -------
+    QualityProbe
+    """
+    v = mesh.vertices
+    graph = _edge_graph(mesh)
+    if radius is None:
+        radius = max(0.04, 3.0 * float(graph.data.mean()))
+    normals = outward_sign(mesh) * _vertex_normals(mesh)
+    apex = farthest_point_sampling(v, n_points, seed=seed)
+    dist = dijkstra(graph, indices=apex, limit=_RING[1] * radius)
+    tris = []
+    for row, p in zip(dist, apex, strict=True):
+        ring = np.flatnonzero((row > _RING[0] * radius) & (row < _RING[1] * radius))
+        if ring.size < 3:
+            continue
+        u = v[ring] - v[p]
+        u -= np.outer(u @ normals[p], normals[p])
+        e1 = u[0] / max(float(np.linalg.norm(u[0])), 1e-300)
+        angle = np.arctan2(u @ np.cross(normals[p], e1), u @ e1)
+        corners = [
+            ring[np.argmin(np.abs(np.angle(np.exp(1j * (angle - a)))))] for a in (0, 2.1, 4.2)
+        ]
+        tris += [(p, corners[a], corners[(a + 1) % 3]) for a in range(3)]
+    desc = wks(basis, _N_WKS)
+    desc = desc / np.maximum(np.sqrt((desc**2).mean(axis=0)), 1e-300)
+    tris_v = np.array(tris, dtype=np.int64).reshape(-1, 3)
+    points = np.unique(np.concatenate([np.asarray(apex, dtype=np.int64), tris_v.ravel()]))
+    return QualityProbe(v, normals, points, np.searchsorted(points, tris_v), desc)
+
+
+def map_quality(
+    probe_i: QualityProbe, probe_j: QualityProbe, p2p_ij: np.ndarray
+) -> tuple[float, float]:
+    """Reversal and descriptor discrepancy of ``T_ij : S_i -> S_j`` given densely.
+
+    Parameters
+    ----------
+    probe_i, probe_j : :func:`quality_probe` of ``S_i`` and ``S_j``.
+    p2p_ij : ``(n_i,)`` int, vertex of ``S_j`` for every vertex of ``S_i``.
+
+    Returns
+    -------
+    reversal, discrepancy : as :func:`map_quality_at` of ``p2p_ij[probe_i.points]``.
+    """
+    return map_quality_at(probe_i, probe_j, np.asarray(p2p_ij)[probe_i.points])
+
+
+def map_quality_at(
+    probe_i: QualityProbe, probe_j: QualityProbe, images: np.ndarray
+) -> tuple[float, float]:
+    """Reversal and descriptor discrepancy of ``T_ij : S_i -> S_j`` from the probe's images.
+
+    Parameters
+    ----------
+    probe_i, probe_j : :func:`quality_probe` of ``S_i`` and ``S_j``.
+    images : ``(p_i,)`` int, vertex of ``S_j`` for each of ``probe_i.points``
+        (``T_ij`` at those vertices).
+
+    Returns
+    -------
+    reversal : float in [0, 1]
+        Fraction of the probe triangles of ``S_i`` whose images are reversed on ``S_j``
+        (image triangles of zero area count as half reversed).
+    discrepancy : float
+        Mean ``|WKS_i(p) - WKS_j(T_ij p)|`` over the probe points and bands.
+    """
+    images = np.asarray(images)
+    if images.shape != probe_i.points.shape:
+        raise ValueError(
+            f"images must hold one vertex per probe point, shape {probe_i.points.shape}; "
+            f"got {images.shape}"
+        )
+    tri = images[probe_i.triangles]  # (t, 3) image corners on S_j
+    x = probe_j.vertices
+    cross = np.cross(x[tri[:, 1]] - x[tri[:, 0]], x[tri[:, 2]] - x[tri[:, 0]])
+    side = np.einsum("ij,ij->i", cross, probe_j.normals[tri].sum(axis=1))
+    reversal = float(np.mean(np.where(side < 0, 1.0, np.where(side > 0, 0.0, 0.5))))
+    desc_i = probe_i.descriptors[probe_i.points]
+    discrepancy = float(np.abs(desc_i - probe_j.descriptors[images]).mean())
+    return reversal, discrepancy
+
+
+# score = _SCORE_SCALE * (reversal + _SCORE_REVERSAL_FLOOR) * discrepancy: the scale is the
+# least-squares fit (in log error) over candidate and refined maps of FAUST_r test pairs made
+# when the score was designed; its validation on FAUST_r and TOSCA_r: docs/benchmarks.md,
+# "Quality signal".
+_SCORE_SCALE = 3.0
+_SCORE_REVERSAL_FLOOR = 0.02
+
+
+def score_from_measures(
+    reversal: np.ndarray | float, discrepancy: np.ndarray | float
+) -> np.ndarray:
+    """Estimated mean error of a map (units of ``sqrt(area)``) from its two measures.
+
+    ``3 (reversal + 0.02) discrepancy``.  A right map has both measures small (reversal a few
+    per cent, discrepancy what the shapes' non-isometry leaves), a mirrored one a large
+    reversal, a map onto the wrong parts a large discrepancy; the product ranks all three
+    (in the design analysis, log-linear fits with free exponents did not rank better).  It
+    underestimates a wrong map that keeps orientation and most descriptors (for example a
+    part rotated about its own axis).  Arrays broadcast.
+    """
+    rev = np.asarray(reversal, dtype=np.float64)
+    return _SCORE_SCALE * (rev + _SCORE_REVERSAL_FLOOR) * np.asarray(discrepancy, dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class QualityReport:
+    """Quality signal of the maps on a network's edges, and of each shape.
+
+    Attributes
+    ----------
+    edges : ndarray, shape (E, 2), int64
+        Row ``(i, j)``: the map ``T_ij : S_i -> S_j`` measured.
+    reversal, discrepancy : ndarray, shape (E,)
+        The measures of :func:`map_quality`.
+    score : ndarray, shape (E,)
+        :func:`score_from_measures`: estimated mean error of each map.
+    shape_score : ndarray, shape (n,)
+        Per shape, the median score of the measured maps from and to it (NaN if none).
+    threshold : float
+        Maps and shapes with a score above it are flagged.
+    """
+
+    edges: np.ndarray
+    reversal: np.ndarray
+    discrepancy: np.ndarray
+    score: np.ndarray
+    shape_score: np.ndarray
+    threshold: float = FLAG_SCORE
+
+    @property
+    def flagged(self) -> np.ndarray:
+        """``(E,)`` bool: maps whose estimated error exceeds the threshold."""
+        return self.score > self.threshold
+
+    @property
+    def shape_flagged(self) -> np.ndarray:
+        """``(n,)`` bool: shapes whose median map score exceeds the threshold."""
+        return np.nan_to_num(self.shape_score, nan=0.0) > self.threshold
+
+    def worst_edges(self, count: int) -> list[tuple[int, int]]:
+        """Up to ``count`` flagged edges, highest score first."""
+        order = np.argsort(-self.score, kind="stable")
+        return [tuple(int(v) for v in self.edges[t]) for t in order[:count] if self.flagged[t]]
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The report as the ``quality_*`` arrays of a result file (docs/results.md)."""
+        return {
+            "quality_edges": np.asarray(self.edges, dtype=np.int64).reshape(-1, 2),
+            "quality_reversal": np.asarray(self.reversal, dtype=np.float64),
+            "quality_discrepancy": np.asarray(self.discrepancy, dtype=np.float64),
+            "quality_score": np.asarray(self.score, dtype=np.float64),
+            "quality_shape_score": np.asarray(self.shape_score, dtype=np.float64),
+            "quality_threshold": np.array(self.threshold, dtype=np.float64),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays) -> QualityReport:
+        """Inverse of :meth:`to_arrays` (any mapping with those keys)."""
+        return cls(
+            edges=np.asarray(arrays["quality_edges"], dtype=np.int64).reshape(-1, 2),
+            reversal=np.asarray(arrays["quality_reversal"], dtype=np.float64),
+            discrepancy=np.asarray(arrays["quality_discrepancy"], dtype=np.float64),
+            score=np.asarray(arrays["quality_score"], dtype=np.float64),
+            shape_score=np.asarray(arrays["quality_shape_score"], dtype=np.float64),
+            threshold=float(arrays["quality_threshold"]),
+        )
+
+
+def _measure(
+    result: MapResult, probe_i: QualityProbe, probe_j: QualityProbe, i: int, j: int, n_jobs
+) -> tuple[float, float]:
+    images = result.p2p(i, j, vertices=probe_i.points, n_jobs=n_jobs)
+    return map_quality_at(probe_i, probe_j, images)
+
+
+def network_map_quality(
+    meshes: Sequence[Mesh],
+    bases: Sequence[Basis],
+    edges: Sequence[tuple[int, int]],
+    result: MapResult,
+    *,
+    probes: Sequence[QualityProbe] | None = None,
+    threshold: float = FLAG_SCORE,
+    executor: Executor | Any | None = None,
+    n_jobs: int | None = None,
+) -> QualityReport:
+    """Quality of the maps ``p2p(i, j)`` on ``edges``, per edge and per shape.
+
+    Parameters
+    ----------
+    meshes, bases : the ``n`` area-normalised shapes and their eigenbases.
+    edges : directed ``(i, j)`` pairs whose maps are measured.
+    result : the maps (:class:`czo.maps.result.MapResult`, e.g. the input maps as
+        :class:`~czo.maps.result.InputMaps`); ``T_ij`` is asked for at the probe points of
+        ``S_i`` only, once per edge.
+    probes : per shape :func:`quality_probe` (computed when ``None``).
+    threshold : flag maps and shapes whose score exceeds it.
+    executor : where the probes run, one task per shape (:func:`czo.parallel.runner_for`).
+    n_jobs : threads of each nearest-neighbour search of ``result``.
+
+    Returns
+    -------
+    QualityReport
+    """
+    edges = [(int(i), int(j)) for i, j in edges]
+    if probes is None:
+        used = sorted({s for e in edges for s in e})
+        by_shape = dict(zip(used, network_probes(meshes, bases, used, executor), strict=True))
+        probes = [by_shape.get(s) for s in range(len(meshes))]
+    measures = np.array(
+        [_measure(result, probes[i], probes[j], i, j, n_jobs) for i, j in edges],
+        dtype=np.float64,
+    ).reshape(-1, 2)
+    score = score_from_measures(measures[:, 0], measures[:, 1])
+    per_shape: list[list[float]] = [[] for _ in meshes]
+    for (i, j), sc in zip(edges, score, strict=True):
+        per_shape[i].append(float(sc))
+        per_shape[j].append(float(sc))
+    shape_score = np.array([np.median(v) if v else np.nan for v in per_shape])
+    return QualityReport(
+        edges=np.array(edges, dtype=np.int64).reshape(-1, 2),
+        reversal=measures[:, 0],
+        discrepancy=measures[:, 1],
+        score=score,
+        shape_score=shape_score,
+        threshold=threshold,
+    )
+
+
+def summary_lines(
+    before: QualityReport,
+    after: QualityReport,
+    names: Sequence[str],
+    result_path: str | os.PathLike,
+    *,
+    max_listed: int = 5,
+) -> list[str]:
+    """Lines of the ``czo sync`` summary about likely wrong maps.
+
+    Parameters
+    ----------
+    before, after : reports of the input and the refined maps on the same edges.
+    names : shape names.
+    result_path : the result file, for the ``czo show`` hint.
+    max_listed : at most this many shapes and maps are named.
+
+    Returns
+    -------
+    list of str, without newlines.
+    """
+    n_edges = len(after.edges)
+    lines = [
+        f"{'likely wrong maps':24s}{int(before.flagged.sum()):>9d}{int(after.flagged.sum()):>9d}"
+        f"   (of {n_edges}; estimated error > {after.threshold:.2f}: reversed orientation or "
+        "mismatched descriptors)"
+    ]
+    if not after.flagged.any():
+        if n_edges:
+            t = int(np.argmax(after.score))
+            i, j = after.edges[t]
+            lines.append(
+                f"quality: no refined map looks wrong (largest estimated error "
+                f"{after.score[t]:.3f}, {names[i]} -> {names[j]})"
+            )
+        return lines
+    shapes = [
+        int(s) for s in np.argsort(-np.nan_to_num(after.shape_score)) if after.shape_flagged[s]
+    ]
+    lines.append(
+        f"warning: {int(after.flagged.sum())} of {n_edges} refined maps are likely wrong, "
+        "however consistent the network is (consistency does not prove correctness)"
+    )
+    if shapes:
+        listed = ", ".join(f"{names[s]} ({after.shape_score[s]:.2f})" for s in shapes[:max_listed])
+        more = f" and {len(shapes) - max_listed} more" if len(shapes) > max_listed else ""
+        lines.append(f"  shapes wrong against most others (median estimated error): {listed}{more}")
+    worst = after.worst_edges(max_listed)
+    score = dict(zip(map(tuple, after.edges.tolist()), after.score, strict=True))
+    lines.append(
+        "  worst maps: "
+        + ", ".join(f"{names[i]} -> {names[j]} ({score[(i, j)]:.2f})" for i, j in worst)
+    )
+    i, j = worst[0]
+    lines.append(
+        f"  look at them (czo show {result_path} {names[i]} {names[j]} --png FILE); if they are "
+        "wrong, give 3-5 landmarks per shape (--landmarks DIR)"
+    )
+    return lines
+
+
+def validate_quality(
+    score: np.ndarray, true_error: np.ndarray, threshold: float = FLAG_SCORE
+) -> dict:
+    """How well estimated errors ``score (P,)`` match true per-pair errors ``true_error (P,)``.
+
+    Returns
+    -------
+    dict with ``spearman`` (rank correlation; NaN for fewer than 3 pairs or a constant
+    input), ``n_pairs``, ``n_wrong`` / ``flagged_wrong`` (pairs with true error > 0.1 and how
+    many of them are flagged), ``n_right`` / ``flagged_right`` (true error < 0.05), and
+    ``n_flagged``.
+    """
+    from scipy.stats import spearmanr
+
+    score = np.asarray(score, dtype=np.float64)
+    err = np.asarray(true_error, dtype=np.float64)
+    flagged = score > threshold
+    wrong, right = err > 0.1, err < 0.05
+    if len(err) >= 3 and np.ptp(err) > 0 and np.ptp(score) > 0:
+        rho = float(spearmanr(score, err)[0])
+    else:
+        rho = float("nan")
+    return {
+        "spearman": rho,
+        "n_pairs": int(len(err)),
+        "n_wrong": int(wrong.sum()),
+        "flagged_wrong": int((flagged & wrong).sum()),
+        "n_right": int(right.sum()),
+        "flagged_right": int((flagged & right).sum()),
+        "n_flagged": int(flagged.sum()),
+    }
+
+
+def network_probes(
+    meshes: Sequence[Mesh],
+    bases: Sequence[Basis],
+    shapes: Sequence[int],
+    executor: Executor | Any | None = None,
+) -> list[QualityProbe]:
+    """:func:`quality_probe` of the given shapes (default settings), one task per shape
+    (:func:`czo.parallel.runner_for`: an executor, a Dask client, default a thread pool)."""
+    with runner_for(executor) as run:
+        return run.gather([run.submit(quality_probe, meshes[s], bases[s]) for s in shapes])
+
+
+def benchmark_quality(
+    meshes: Sequence[Mesh],
+    bases: Sequence[Basis],
+    results: Mapping[str, MapResult],
+    errors: Mapping[str, Sequence[tuple[tuple[int, int], np.ndarray]]],
+    *,
+    executor: Executor | Any | None = None,
+    n_jobs: int | None = None,
+) -> dict[str, dict]:
+    """The quality signal of every method's maps on the test pairs, against the truth.
+
+    Parameters
+    ----------
+    meshes, bases : the collection's shapes and eigenbases.
+    results : method name -> result (:class:`czo.maps.result.MapResult`); ``T_ij`` of
+        every evaluated pair is measured at the probe points of ``S_i``.
+    errors : method name -> ``((i, j), e)`` per evaluated pair, ``e`` the true errors of its
+        ground-truth points (:attr:`czo.evaluation.evaluate.Evaluation.errors`).
+    executor : where the probes run (one task per shape).
+    n_jobs : threads of each nearest-neighbour search of an embedding result.
+
+    Returns
+    -------
+    method name -> :func:`validate_quality` of the pairs' scores against their mean true
+    errors, with the lists ``pairs``, ``pair_scores`` and ``pair_errors`` added.
+    """
+    used = sorted({s for per in errors.values() for (i, j), _ in per for s in (i, j)})
+    probes = dict(zip(used, network_probes(meshes, bases, used, executor), strict=True))
+    out = {}
+    for m, per in errors.items():
+        if not per:
+            continue
+        measures = np.array(
+            [_measure(results[m], probes[i], probes[j], i, j, n_jobs) for (i, j), _ in per]
+        )
+        score = score_from_measures(measures[:, 0], measures[:, 1])
+        err = np.array([float(np.mean(e)) for _, e in per])
+        out[m] = {
+            **validate_quality(score, err),
+            "pairs": [[int(i), int(j)] for (i, j), _ in per],
+            "pair_scores": score.tolist(),
+            "pair_errors": err.tolist(),
+        }
+    return out
+
+
+def quality_table(report: dict) -> list[str]:
+    """Markdown lines validating the quality signal in a :mod:`czo.evaluation.benchmark`
+    report: pooled over its collections, per method (empty without ground truth)."""
+    pooled: dict[str, tuple[list[float], list[float]]] = {}
+    for data in report["collections"].values():
+        for m, q in data.get("quality", {}).items():
+            scores, errs = pooled.setdefault(m, ([], []))
+            scores += q["pair_scores"]
+            errs += q["pair_errors"]
+    if not pooled:
+        return []
+    lines = [
+        "",
+        f"Quality signal (estimated error, flagged above {FLAG_SCORE}) against the true "
+        "per-pair error:",
+        "",
+        "| method | Spearman | pairs | error > 0.1 | flagged | error < 0.05 | flagged |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m, (scores, errs) in pooled.items():
+        v = validate_quality(np.array(scores), np.array(errs))
+        lines.append(
+            f"| {m} | {v['spearman']:.2f} | {v['n_pairs']} | {v['n_wrong']} | "
+            f"{v['flagged_wrong']} | {v['n_right']} | {v['flagged_right']} |"
+        )
+    return lines
