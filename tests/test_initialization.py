@@ -13,7 +13,7 @@ from czo.geometry.descriptors import orientation_operators, wks
 from czo.geometry.mesh import Mesh
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis, compute_basis
-from czo.initial_maps.automatic import init_automatic
+from czo.initial_maps.automatic import _p2p_from_features, init_automatic
 from czo.initial_maps.features import ShapeFeatures, shape_features
 from czo.initial_maps.fmap_solve import fmap_from_descriptors, fmap_from_features
 from czo.initial_maps.landmarks import init_from_landmarks
@@ -219,6 +219,14 @@ def test_init_network_matches_its_parts(coll, bases):
     for i, j in edges:
         np.testing.assert_array_equal(maps[(i, j)], auto.maps[(i, j)])
         assert mean_error(coll, i, j, maps[(i, j)]) < 0.04
+    # One hypothesis: the map of the single descriptor problem per edge, nothing chosen.
+    single = automatic_init(coll.meshes, bases, edges, hypotheses=("fmap",))
+    feats = [shape_features(m, b) for m, b in zip(coll.meshes, bases, strict=True)]
+    for i, j in edges:
+        expected = _p2p_from_features(feats[i], feats[j], 1)
+        np.testing.assert_array_equal(single.maps[(i, j)], expected)
+    assert single.chosen_counts() == {"fmap": len(edges), "transpose": 0, "rigid": 0}
+    assert not single.overruled
     landmarks = five_landmarks(coll)
     by_landmarks = init_network(coll.meshes, bases, [(1, 2)], "landmarks", landmarks)
     expected = init_from_landmarks(

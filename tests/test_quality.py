@@ -80,3 +80,13 @@ def test_corrupt_quality_keys_are_a_clear_error(folders, tmp_path):
         np.savez(broken, **{**arrays, key: bad})
         with pytest.raises(ResultError, match="quality"):
             read_result(broken)
+
+
+def test_hypotheses_option_is_checked_first(folders, tmp_path, capsys):
+    _, root = folders
+    argv = ["sync", str(root / "meshes"), "--out", str(tmp_path / "r.npz")]
+    for bad in ("transpose", "fmap,mirror", "fmap,fmap"):
+        assert main([*argv, "--hypotheses", bad]) == 1
+        err = capsys.readouterr().err
+        assert err.startswith("czo: error: --hypotheses: hypotheses must be distinct names")
+    assert not (tmp_path / "r.npz").exists()

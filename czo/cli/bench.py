@@ -9,6 +9,7 @@ from pathlib import Path
 from czo.cli.common import CLIError, check_out_folder, parse_schedule
 from czo.evaluation.benchmark import BenchmarkConfig, run_benchmark
 from czo.evaluation.report import format_table, write_report
+from czo.initial_maps.hypotheses import DEFAULT_HYPOTHESES, check_hypotheses
 from czo.methods import METHODS
 
 
@@ -41,6 +42,13 @@ def add_bench_arguments(p) -> None:
         "--init",
         required=True,
         help="an [init_maps.NAME] set of the dataset, 'auto' or 'landmarks:L'",
+    )
+    p.add_argument(
+        "--hypotheses",
+        default=",".join(DEFAULT_HYPOTHESES),
+        metavar="H,H",
+        help="with --init auto: candidates per edge among fmap,transpose,rigid "
+        "(default fmap,transpose; 'fmap': one map per edge)",
     )
     p.add_argument(
         "--methods",
@@ -90,6 +98,10 @@ def bench_from_args(args, say: Callable[[str], None]) -> Path:
     ):
         if value < least:
             raise CLIError(f"{name} must be >= {least}, got {value}")
+    try:
+        hypotheses = check_hypotheses(args.hypotheses)
+    except ValueError as exc:
+        raise CLIError(f"--hypotheses: {exc}") from None
     out = Path(args.out)
     check_out_folder(out)
     config = BenchmarkConfig(
@@ -102,6 +114,7 @@ def bench_from_args(args, say: Callable[[str], None]) -> Path:
         n_samples=args.samples,
         max_gt_points=args.gt_points or None,
         max_eval_vertices=args.eval_vertices or None,
+        hypotheses=hypotheses,
     )
     report = run_benchmark(
         args.dataset,

@@ -44,6 +44,7 @@ from czo.errors import DatasetError
 from czo.evaluation.evaluate import Evaluation, GroundTruth, evaluate
 from czo.evaluation.quality import benchmark_quality
 from czo.geometry.shape import Shape, prepare_shapes
+from czo.initial_maps.hypotheses import DEFAULT_HYPOTHESES
 from czo.maps.network import MapNetwork
 from czo.maps.result import InputMaps, MapResult
 from czo.maps.topology import component_labels
@@ -73,6 +74,8 @@ class BenchmarkConfig:
         are evaluated (``None``: all); each is the exact per-vertex error, so a subset gives
         an unbiased estimate of the mean at a fraction of the nearest-neighbour searches.
     n_cycles : 3-cycles sampled per collection for the cycle-consistency metric.
+    hypotheses : with ``init="auto"``, the candidates per edge the network chooses from
+        (:mod:`czo.initial_maps.hypotheses`).
     """
 
     init: str
@@ -87,6 +90,7 @@ class BenchmarkConfig:
     n_cycles: int = 30
     seed: int = 0
     params: dict = field(default_factory=dict)
+    hypotheses: tuple[str, ...] = DEFAULT_HYPOTHESES
 
 
 def _edges_for_init(ds: Dataset, config: BenchmarkConfig, names: list[str]):
@@ -145,7 +149,7 @@ def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | 
     bases = [s.basis for s in shapes]
     ie = [(idx[a], idx[b]) for a, b in edges]
     if config.init == "auto":
-        auto = automatic_init(meshes, bases, ie)
+        auto = automatic_init(meshes, bases, ie, hypotheses=config.hypotheses)
         info = {"hypotheses": auto.chosen_counts(), "overruled": len(auto.overruled)}
         return auto.maps, None, info
     if config.init.startswith("landmarks:"):
@@ -248,6 +252,7 @@ def run_benchmark(
         "dataset": ds.name,
         "dataset_dir": str(dataset_dir),
         "init": config.init,
+        "hypotheses": list(config.hypotheses) if config.init == "auto" else None,
         "methods": config.methods,
         "params": {
             "k_init": config.k_init,

@@ -65,7 +65,8 @@ def format_table(report: dict) -> str:
     subset = params.get("max_eval_vertices")
     on = f" on {subset} seeded vertices per shape" if subset else ""
     lines = [
-        f"# {report['dataset']}: init `{report['init']}`",
+        f"# {report['dataset']}: init `{report['init']}`"
+        + (f" (hypotheses {','.join(report['hypotheses'])})" if report.get("hypotheses") else ""),
         "",
         f"k {params['k_init']} → {params['k_final']} step {params['step']}, "
         f"{params['n_samples']} samples; errors × 10⁻³ (geodesic / √area; bijectivity and "

@@ -64,6 +64,7 @@ __all__ = [
     "AutomaticMaps",
     "automatic_network",
     "choose_on_network",
+    "check_hypotheses",
 ]
 
 HYPOTHESES = ("fmap", "transpose", "rigid")
@@ -104,6 +105,26 @@ class AutomaticMaps:
         for e, c in self.choice.items():
             out[self.names[e][c]] += 1
         return out
+
+
+def check_hypotheses(names: Sequence[str] | str) -> tuple[str, ...]:
+    """The hypothesis names as a tuple (a comma-separated string is split).
+
+    Raises
+    ------
+    ValueError
+        A name not in :data:`HYPOTHESES`, a repeated name, or no ``"fmap"``.
+    """
+    if isinstance(names, str):
+        names = [n.strip() for n in names.split(",") if n.strip()]
+    names = tuple(str(n) for n in names)
+    unknown = sorted(set(names) - set(HYPOTHESES))
+    if unknown or "fmap" not in names or len(set(names)) != len(names):
+        raise ValueError(
+            f"hypotheses must be distinct names from {', '.join(HYPOTHESES)} including 'fmap' "
+            f"(e.g. 'fmap,transpose'), got {', '.join(names) or 'none'}"
+        )
+    return names
 
 
 def _rigid_map(mesh_i: Mesh, mesh_j: Mesh, samples_i: np.ndarray) -> np.ndarray:
@@ -187,18 +208,13 @@ def choose_on_network(
     -------
     AutomaticMaps
     """
-    unknown = sorted(set(hypotheses) - set(HYPOTHESES))
-    if unknown or "fmap" not in hypotheses:
-        raise ValueError(
-            f"hypotheses must include 'fmap' and come from {HYPOTHESES}, got {unknown}"
-        )
+    hyp = check_hypotheses(hypotheses)
     edges = [(int(i), int(j)) for i, j in edges]
     used = sorted({s for e in edges for s in e})
     fps = run.gather([run.submit(_samples, parts[s], seed) for s in used])
     samples = dict(zip(used, fps, strict=True))
     probes = {s: run.submit(_probe, parts[s], bases[s], seed) for s in used}
     fmaps = {(i, j): run.submit(_solve, features[j], features[i], weights) for i, j in edges}
-    hyp = tuple(hypotheses)
     tasks = [
         run.submit(
             _candidates,
