@@ -90,3 +90,32 @@ def test_hypotheses_option_is_checked_first(folders, tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.startswith("czo: error: --hypotheses: hypotheses must be distinct names")
     assert not (tmp_path / "r.npz").exists()
+
+
+def test_report_survives_czo_add(folders, tmp_path):
+    # The added shape was not measured: the report keeps its edges, NaN for the new shape.
+    coll, root = folders
+    (root / "old").mkdir(exist_ok=True)
+    (root / "new_maps").mkdir(exist_ok=True)
+    old_names = [m.name for m in coll.meshes[:4]]
+    for m in coll.meshes[:4]:
+        dst = root / "old" / f"{m.name}.off"
+        if not dst.exists():
+            save_off(dst, m.vertices, m.faces)
+    maps = root / "maps"
+    argv = ["sync", str(root / "old"), "--maps", str(maps), "--map-base", "0", "-q"]
+    out, added = tmp_path / "r.npz", tmp_path / "added.npz"
+    assert main([*argv, "--k", "10:20:5", "--samples", "300", "--out", str(out)]) == 0
+    new = coll.meshes[4]
+    for a in old_names:
+        src = maps / f"{new.name}_{a}.map"
+        (root / "new_maps" / src.name).write_bytes(src.read_bytes())
+    mesh = root / "meshes" / f"{new.name}.off"
+    add = ["add", str(out), str(mesh), "--maps", str(root / "new_maps"), "--map-base", "0"]
+    assert main([*add, "--out", str(added)]) == 0
+    _, before = read_result(out)
+    _, after = read_result(added)
+    assert len(after.names) == 5
+    np.testing.assert_array_equal(after.quality.edges, before.quality.edges)
+    np.testing.assert_array_equal(after.quality.shape_score[:4], before.quality.shape_score)
+    assert np.isnan(after.quality.shape_score[4])

@@ -36,7 +36,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -280,6 +280,11 @@ class QualityReport:
         """Up to ``count`` flagged edges, highest score first."""
         order = np.argsort(-self.score, kind="stable")
         return [tuple(int(v) for v in self.edges[t]) for t in order[:count] if self.flagged[t]]
+
+    def with_shape_added(self) -> QualityReport:
+        """The same report for a collection with one more shape (last), which it did not
+        measure: its shape score is NaN (``czo add``)."""
+        return replace(self, shape_score=np.append(self.shape_score, np.nan))
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The report as the ``quality_*`` arrays of a result file (docs/results.md)."""

@@ -148,7 +148,7 @@ class ResultMeta:
             edges=np.vstack([self.edges, np.asarray(edges, dtype=np.int64).reshape(-1, 2)]),
             method=self.method,
             info=dict(self.info),
-            quality=self.quality,
+            quality=None if self.quality is None else self.quality.with_shape_added(),
         )
 
 
