@@ -26,9 +26,11 @@ from concurrent.futures import Executor
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from czo.geometry.shape import Shape
 from czo.maps.network import MapNetwork, check_fit_inputs
+from czo.parallel import runner_for
 from czo.sync.consistent import ConsistentZoomOut
 from czo.sync.latent import DEFAULT_TOL
 from czo.sync.result import CZOResult
@@ -225,7 +227,10 @@ class AutoConsistentZoomOut:
             shapes, network, self._params["k_final"], type(self).__name__, connected=True
         )
         self.choice = choose_method(shapes, network, self.iso_threshold)
-        iso = self.choice.method == "czo-iso"
-        result = ConsistentZoomOut(iso=iso, **self._params).fit(shapes, network)
+        est = ConsistentZoomOut(iso=self.choice.method == "czo-iso", **self._params)
+        # The inputs are checked: run the iterations as ConsistentZoomOut.fit does, without
+        # checking them a second time (0.15 s on camel_gallop).
+        with threadpool_limits(1), runner_for(est.executor) as run:
+            result = est._iterate(shapes, network, run)
         result.params = {**result.params, "method_choice": asdict(self.choice)}
         return result
