@@ -168,7 +168,8 @@ def czo_worker(mode: str, inputs: str, out: str) -> None:
         return
     res = ConsistentZoomOut(iso=True, seed=SEED, **sched).fit(shapes, network)
     fit_wall = time.perf_counter() - t0
-    maps = [res.p2p(i, j) for i, j in edges]
+    by_edge = res.edge_maps(edges)  # both directions of a pair from one score matrix
+    maps = [by_edge[e] for e in edges]
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     stages = sorted({s for rec in res.history for s in rec.seconds})
     arrays = {

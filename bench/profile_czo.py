@@ -26,8 +26,8 @@ vertices, ``E`` directed edges refined (both directions of every pair for CZO-is
   in cache, so they cost no memory traffic); at the dimension before the last with
   ``dense_last`` the same on every vertex;
 * ``dense maps``: the output maps of the given edges from the final embeddings,
-  ``2 N_i N_j (m + 1)`` each (tiled scores stay in cache: no memory floor), plus the
-  embeddings ``Phi_i Y_i`` (``2 N k m`` per shape).
+  ``2 N_i N_j (m + 1)`` per pair, both directions from one score matrix (tiled scores stay
+  in cache: no memory floor), plus the embeddings ``Phi_i Y_i`` (``2 N k m`` per shape).
 
 ``peak_flops`` defaults to 100 GFLOP/s (float64 DGEMM on both cores of the project machine,
 docs/benchmarks.md) and ``bandwidth`` to a measured stream copy (:func:`measure_bandwidth`).
@@ -163,7 +163,8 @@ def stage_work(
     add(
         "dense maps",
         sum(2 * N[i] * k * m for i in range(n))
-        + sum(2 * N[i] * N[j] * (m + 1) for i, j in given_edges),
+        # One score matrix per pair of the given edges serves both directions.
+        + sum(2 * N[i] * N[j] * (m + 1) for i, j in {(min(e), max(e)) for e in given_edges}),
         _F64 * sum(N[i] * m for i in range(n)),
     )
     return {stage: (w[0], w[1]) for stage, w in work.items()}

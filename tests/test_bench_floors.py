@@ -29,6 +29,9 @@ def test_stage_work_counts_a_two_shape_schedule_by_hand():
         8 * 30 * 18,
     )
     assert work["voting"] == (0.0, 0.0)
+    # Both directions of the pair given: one score matrix serves both output maps.
+    both = profile_czo.stage_work([10, 20], 5, [(0, 1), (1, 0)], [(0, 1), (1, 0)], [10, 20], 0)
+    assert both["dense maps"] == work["dense maps"]
 
 
 def test_stage_floors_take_the_slower_of_arithmetic_and_memory():

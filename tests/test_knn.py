@@ -31,6 +31,26 @@ def test_mutual_matches_brute_force_both_ways():
         mutual_nearest_neighbors(X, Y[:, :5])
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_mutual_threads_give_the_maps_of_one_pass(dtype):
+    rng = np.random.default_rng(7)
+    # 3000 query rows: 14 float64 tiles (2 MiB / (8 x 1200) = 218 rows), split in 2 or 3 ranges.
+    X = rng.standard_normal((3000, 20))
+    Y = rng.standard_normal((1200, 20))
+    X[2900] = X[10]  # a tie across ranges: the lower row wins, as in one pass
+    Y[5] = X[10] + 1e-3
+    one = mutual_nearest_neighbors(X, Y, dtype=dtype)
+    for n_jobs in (2, 3, None):
+        for got, ref in zip(
+            mutual_nearest_neighbors(X, Y, dtype=dtype, n_jobs=n_jobs), one, strict=True
+        ):
+            np.testing.assert_array_equal(got, ref)
+    if dtype == np.float64:
+        np.testing.assert_array_equal(one[0], brute(X, Y))
+        np.testing.assert_array_equal(one[1], brute(Y, X))
+        assert one[1][5] == 10
+
+
 def test_distances_and_float32():
     rng = np.random.default_rng(1)
     X, Y = rng.standard_normal((300, 64)), rng.standard_normal((500, 64))
@@ -84,3 +104,19 @@ def test_mutual_in_float32_picks_a_neighbour_as_near_as_float64():
         # Where the float32 search differs, its choice is a near-tie of the exact one.
         rows = np.arange(len(got))
         np.testing.assert_allclose(dist[rows, got], dist[rows, exact], rtol=1e-5)
+
+
+def test_czo_result_edge_maps_are_both_directions_of_each_pair():
+    from czo.sync.result import CZOResult
+
+    rng = np.random.default_rng(8)
+    emb = [rng.standard_normal((n, 12)) for n in (400, 530, 610)]
+    res = CZOResult(names=["a", "b", "c"], embeddings=emb, cclb=[np.eye(12)] * 3)
+    edges = [(1, 0), (0, 1), (2, 0), (1, 1)]  # a pair both ways, one direction, a loop
+    maps = res.edge_maps(edges, dtype=np.float64)
+    assert list(maps) == edges
+    for i, j in edges:
+        np.testing.assert_array_equal(maps[(i, j)], brute(emb[i], emb[j]))
+    p01, p10 = res.p2p_pair("a", "b", dtype=np.float64)
+    np.testing.assert_array_equal(p01, maps[(0, 1)])
+    np.testing.assert_array_equal(p10, maps[(1, 0)])

@@ -118,7 +118,7 @@ def nearest_neighbors(
 
 
 def mutual_nearest_neighbors(
-    X: np.ndarray, Y: np.ndarray, *, dtype: type = np.float64
+    X: np.ndarray, Y: np.ndarray, *, dtype: type = np.float64, n_jobs: int | None = 1
 ) -> tuple[np.ndarray, np.ndarray]:
     """Nearest neighbours both ways from one score matrix (half the work of two searches).
 
@@ -132,6 +132,10 @@ def mutual_nearest_neighbors(
     X : (n_x, d), Y : (n_y, d)
     dtype : arithmetic of the scores: np.float64 (exact up to rounding of the expansion) or
         np.float32 (faster; near-ties may go the other way).
+    n_jobs : threads over contiguous ranges of query rows (BLAS limited to one thread each
+        while they run); each keeps its own column minima, merged in row order, so the maps
+        are the same for every ``n_jobs``.  Default 1 (the refinement calls it from inside
+        its pool); ``None``: all cores for large problems.
 
     Returns
     -------
@@ -153,20 +157,47 @@ def mutual_nearest_neighbors(
     Xa[:, d] = 1.0
     xx = np.einsum("ij,ij->i", X, X).astype(dtype)
     rows = max(8, _TILE_BYTES // (dtype.itemsize * max(n_y, 1)))
-    buf = np.empty((min(rows, n_x), n_y), dtype=dtype)
-    cols = np.arange(n_y)
     x_to_y = np.empty(n_x, dtype=np.int64)
-    y_to_x = np.zeros(n_y, dtype=np.int64)
-    best = np.full(n_y, np.inf, dtype=dtype)
-    for start in range(0, n_x, rows):
-        stop = min(start + rows, n_x)
-        block = buf[: stop - start]
-        np.matmul(Xa[start:stop], Ya, out=block)  # ||y||^2 - 2 x.y: the row objective
-        x_to_y[start:stop] = block.argmin(axis=1)
-        block += xx[start:stop, None]  # ||x||^2 - 2 x.y (+ ||y||^2): the column objective
-        a = block.argmin(axis=0)
-        v = block[a, cols]
+
+    def search(lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows ``lo:hi``: their maps into ``x_to_y``; the column minima over them."""
+        buf = np.empty((min(rows, hi - lo), n_y), dtype=dtype)
+        y_to_x = np.zeros(n_y, dtype=np.int64)
+        best = np.full(n_y, np.inf, dtype=dtype)
+        for start in range(lo, hi, rows):
+            stop = min(start + rows, hi)
+            block = buf[: stop - start]
+            np.matmul(Xa[start:stop], Ya, out=block)  # ||y||^2 - 2 x.y: the row objective
+            x_to_y[start:stop] = block.argmin(axis=1)
+            block += xx[start:stop, None]  # ||x||^2 - 2 x.y (+ ||y||^2): the column objective
+            if start == lo:  # every column improves on inf
+                y_to_x[:] = block.argmin(axis=0) + start
+                best[:] = block[y_to_x - start, np.arange(n_y)]
+                continue
+            # Column minima by a row-wise reduction (an argmin down the columns transposes
+            # the tile); the row of the minimum only where it improves on the earlier
+            # tiles, after the first few tiles a small share of the columns.
+            better = np.flatnonzero(block.min(axis=0) < best)
+            if better.size:
+                sub = block.T[better]  # (n_better, rows), rows contiguous
+                a = sub.argmin(axis=1)
+                best[better] = sub[np.arange(better.size), a]
+                y_to_x[better] = a + start
+        return best, y_to_x
+
+    if n_jobs is None:
+        n_jobs = os.cpu_count() or 1 if n_x * n_y >= _PARALLEL_MIN else 1
+    n_parts = max(1, min(n_jobs, -(-n_x // rows)))
+    if n_parts == 1:
+        return x_to_y, search(0, n_x)[1]
+    # Ranges of whole tiles, merged in row order with a strict `<`: ties keep the lower row,
+    # exactly as one pass over all tiles does.
+    bounds = [rows * round(t * n_x / (rows * n_parts)) for t in range(n_parts)] + [n_x]
+    with threadpool_limits(1), ThreadPoolExecutor(n_parts) as pool:
+        parts = list(pool.map(search, bounds[:-1], bounds[1:]))
+    best, y_to_x = parts[0]
+    for v, idx in parts[1:]:
         better = v < best
         best[better] = v[better]
-        y_to_x[better] = a[better] + start
+        y_to_x[better] = idx[better]
     return x_to_y, y_to_x

@@ -407,4 +407,5 @@ def pairwise_czo(
     """
     net = MapNetwork.from_shapes([shape_1, shape_2], {(0, 1): p2p_12, (1, 0): p2p_21})
     res = ConsistentZoomOut(**params).fit([shape_1, shape_2], net)
-    return res.p2p(0, 1), res.p2p(1, 0), res
+    p2p_01, p2p_10 = res.p2p_pair(0, 1)
+    return p2p_01, p2p_10, res

@@ -7,7 +7,7 @@ on the stored embeddings ``Psi_i = Phi_i Y_i`` for any pair, and ``to_arrays`` /
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -15,6 +15,7 @@ import numpy as np
 
 from czo.errors import ResultError
 from czo.maps.convert import p2p_from_embeddings
+from czo.maps.knn import mutual_nearest_neighbors
 from czo.maps.network import shape_index
 
 __all__ = ["IterationRecord", "CZOResult"]
@@ -93,6 +94,48 @@ class CZOResult:
         a, b = self.index(i), self.index(j)
         emb_i = self.embeddings[a] if vertices is None else self.embeddings[a][vertices]
         return p2p_from_embeddings(emb_i, self.embeddings[b], n_jobs=n_jobs, dtype=dtype)
+
+    def p2p_pair(
+        self,
+        i: int | str,
+        j: int | str,
+        *,
+        n_jobs: int | None = None,
+        dtype: type = np.float32,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Both dense maps of a pair, ``(T_ij (n_i,), T_ji (n_j,))``, from one score matrix.
+
+        Eq. (5) both ways (:func:`czo.maps.knn.mutual_nearest_neighbors`): half the
+        arithmetic of ``p2p(i, j)`` and ``p2p(j, i)``.  The scores are rounded in another
+        order than :meth:`p2p`'s, so in float32 a near-tie can go the other way (measured
+        on camel_gallop and TOSCA_r horse: docs/benchmarks.md, "Closing the distance");
+        ``dtype=np.float64`` gives the exact minimisers both ways.
+        """
+        a, b = self.index(i), self.index(j)
+        return mutual_nearest_neighbors(
+            self.embeddings[a], self.embeddings[b], dtype=dtype, n_jobs=n_jobs
+        )
+
+    def edge_maps(
+        self,
+        edges: Sequence[tuple[int, int]],
+        *,
+        n_jobs: int | None = None,
+        dtype: type = np.float32,
+    ) -> dict[tuple[int, int], np.ndarray]:
+        """Dense maps ``{(i, j): T_ij (n_i,)}`` of the point-wise ``edges`` (shape indices):
+        a pair with both directions among them from one score matrix (:meth:`p2p_pair`),
+        a single direction by :meth:`p2p`."""
+        wanted = {(int(i), int(j)) for i, j in edges}
+        out: dict[tuple[int, int], np.ndarray] = {}
+        for i, j in sorted(wanted):
+            if (i, j) in out:
+                continue
+            if i < j and (j, i) in wanted:
+                out[(i, j)], out[(j, i)] = self.p2p_pair(i, j, n_jobs=n_jobs, dtype=dtype)
+            else:  # its reverse is not wanted (pairs j < i were done with (j, i))
+                out[(i, j)] = self.p2p(i, j, n_jobs=n_jobs, dtype=dtype)
+        return {(int(i), int(j)): out[(int(i), int(j))] for i, j in edges}
 
     def fmap(self, i: int | str, j: int | str) -> np.ndarray:
         """Functional map ``C_ij = Y_j Y_i^+`` (``(k, k)``): functions of ``S_i`` to ``S_j``.
