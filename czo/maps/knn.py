@@ -23,9 +23,10 @@ from threadpoolctl import threadpool_limits
 
 __all__ = ["nearest_neighbors", "mutual_nearest_neighbors"]
 
-# A 1024 x 2048 float64 score block (tuned at d = 100: docs/benchmarks.md).
-_ROWS = 1024
-_COLS = 2048
+# A 256 x 1024 score block, 2 MiB in float64: in a core's L2 for the argmin pass (retuned on
+# ZoomOut's 1000-sample and 5k-vertex searches at d = 20-100: docs/benchmarks.md).
+_ROWS = 256
+_COLS = 1024
 # Score tiles of mutual_nearest_neighbors: 2 MiB, in cache for both argmin passes.
 _TILE_BYTES = 1 << 21
 # Below this many distance evaluations thread start-up costs more than it saves.
