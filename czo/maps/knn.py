@@ -86,12 +86,14 @@ def nearest_neighbors(
     col_tiles = [np.ascontiguousarray(Yt[:, s : s + _COLS]) for s in range(0, n_y, _COLS)]
     idx = np.empty(n_x, dtype=np.int64)
 
-    def rows(start: int) -> None:
+    def rows(start: int, buf: np.ndarray | None = None) -> None:
         stop = min(start + _ROWS, n_x)
         q = Xa[start:stop]
         best = np.full(stop - start, np.inf, dtype=dtype)
         best_idx = np.zeros(stop - start, dtype=np.int64)
-        buf = np.empty((stop - start, _COLS), dtype=dtype)
+        if buf is None:
+            buf = np.empty((stop - start, min(_COLS, n_y)), dtype=dtype)
+        buf = buf[: stop - start]
         ar = np.arange(stop - start)
         for t, Yc in enumerate(col_tiles):
             block = buf[:, : Yc.shape[1]]
@@ -110,8 +112,10 @@ def nearest_neighbors(
         with threadpool_limits(1), ThreadPoolExecutor(n_jobs) as pool:
             list(pool.map(rows, starts))
     else:
+        # One score buffer for all row tiles (a fresh one per tile costs page faults).
+        buf = np.empty((min(_ROWS, n_x), min(_COLS, n_y)), dtype=dtype)
         for start in starts:
-            rows(start)
+            rows(start, buf)
     if not return_distances:
         return idx
     diff = np.asarray(X, dtype=np.float64) - np.asarray(Y, dtype=np.float64)[idx]
