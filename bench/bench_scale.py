@@ -28,11 +28,17 @@ Writes ``OUT/scale.json`` (shape below, kept stable so that runs compare over ti
 ``OUT/scale.md`` (tables) and ``OUT/scale.png`` (time per shape against ``n``)::
 
     {"runs": [{"n_shapes", "n_vertices", "n_edges", "seconds": {"bases", "encode", "voting",
-               "latent", "nn", "total"}, "peak_rss_gb", "error_initial", "error"}],
-     "latent_only": [{"n_shapes", "k", "seconds", "peak_rss_gb"}]}
+               "latent", "nn", "total"}, "peak_rss_gb", "error_initial", "error",
+               "latent_per_k": {k: seconds}}],
+     "latent_only": [{"n_shapes", "k", "seconds", "peak_rss_gb", "cpu_seconds",
+                      "iterations", "dtype"}]}
+
+(``latent_per_k``, ``cpu_seconds``, ``iterations`` and ``dtype`` were added after the first
+runs; the other keys keep their meaning.)
 
 Usage: ``python bench/bench_scale.py --out bench_out [--sizes 10,100,1000]
-[--latent-sizes 1000,10000]``.  Timings depend on the machine (the table names its cores).
+[--latent-sizes 1000,10000] [--latent-dtype float32]``.  Timings depend on the machine (the
+table names its cores).
 """
 
 from __future__ import annotations
@@ -119,6 +125,7 @@ def run_size(n_shapes: int, seed: int = 0) -> dict:
             "nn": sec.get("p2p", 0.0),
             "total": bases_s + refine_s,
         },
+        "latent_per_k": {h.k: h.seconds["cclb"] for h in result.history},
         "peak_rss_gb": _peak_rss_gb(),
         "error_initial": float(np.mean(err_init)),
         "error": float(np.mean(err)),
@@ -127,7 +134,8 @@ def run_size(n_shapes: int, seed: int = 0) -> dict:
 
 class GeneratedFmaps(Mapping):
     """Functional maps of a generated network, ``{(a, b): C_ab (k, k)}`` float32 (half the
-    memory of float64; the latent solver works in float64)."""
+    memory of float64), both directions of every pair: ``C_ba = C_ab^T`` is a view of the
+    one stored array."""
 
     def __init__(self, n_shapes: int, k: int, seed: int = 0) -> None:
         rng = np.random.default_rng(seed)
@@ -149,36 +157,47 @@ class GeneratedFmaps(Mapping):
                 C = np.eye(k) + level * r.standard_normal((k, k))
             C = signs[b][:, None] * C * signs[a][None, :]
             self.maps[(a, b)] = C.astype(np.float32)
-            self.maps[(b, a)] = C.T.astype(np.float32)
             w = 0.05 if wrong else 1.0
             self.weights[(a, b)] = self.weights[(b, a)] = w
 
     def __getitem__(self, key: tuple[int, int]) -> np.ndarray:
-        return self.maps[key]
+        a, b = key
+        return self.maps[key] if a < b else self.maps[(b, a)].T
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
-        return iter(self.maps)
+        return iter(self.weights)
 
     def __len__(self) -> int:
-        return len(self.maps)
+        return len(self.weights)
 
 
-def run_latent(n_shapes: int, seed: int = 0) -> dict:
-    """The latent step alone at ``k = 100``, from a cold start (no previous dimension)."""
+def run_latent(n_shapes: int, dtype: str, seed: int = 0) -> dict:
+    """The latent step alone at ``k = 100``, from a cold start (no previous dimension), with
+    the blocks of ``W`` in ``dtype``."""
     from czo.sync.latent import latent_eigenvectors
 
     fmaps = GeneratedFmaps(n_shapes, K, seed)
-    t0 = time.perf_counter()
-    sol = latent_eigenvectors(fmaps, fmaps.weights, n_shapes, K, dense_max=0)
-    seconds = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    sol = latent_eigenvectors(
+        fmaps, fmaps.weights, n_shapes, K, dense_max=0, dtype=np.dtype(dtype).type
+    )
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     print(f"latent only, {n_shapes} shapes: {sol.iterations} LOBPCG iterations", file=sys.stderr)
-    return {"n_shapes": n_shapes, "k": K, "seconds": seconds, "peak_rss_gb": _peak_rss_gb()}
+    return {
+        "n_shapes": n_shapes,
+        "k": K,
+        "seconds": seconds,
+        "peak_rss_gb": _peak_rss_gb(),
+        "cpu_seconds": cpu,
+        "iterations": sol.iterations,
+        "dtype": dtype,
+    }
 
 
-def _child(kind: str, n: int) -> dict:
+def _child(kind: str, n: int, dtype: str) -> dict:
     """Run one size in a fresh interpreter (its own peak memory); its record is stdout."""
     proc = subprocess.run(
-        [sys.executable, __file__, "--child", kind, str(n)],
+        [sys.executable, __file__, "--child", kind, str(n), "--latent-dtype", dtype],
         stdout=subprocess.PIPE,
         text=True,
         check=False,
@@ -206,10 +225,14 @@ def format_tables(report: dict, cores: int) -> str:
             f"{1e3 * r['error_initial']:.1f}e-3 | {1e3 * r['error']:.1f}e-3 |"
         )
     lines += ["", "Latent step alone (k = 100, cold start)", ""]
-    lines += ["| shapes | n k | seconds | peak GB |", "|---|---|---|---|"]
+    lines += [
+        "| shapes | n k | blocks | iterations | seconds | CPU seconds | peak GB |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in report["latent_only"]:
         lines.append(
-            f"| {r['n_shapes']} | {r['n_shapes'] * r['k']} | {r['seconds']:.1f} | "
+            f"| {r['n_shapes']} | {r['n_shapes'] * r['k']} | {r['dtype']} | "
+            f"{r['iterations']} | {r['seconds']:.1f} | {r['cpu_seconds']:.1f} | "
             f"{r['peak_rss_gb']:.2f} |"
         )
     return "\n".join(lines) + "\n"
@@ -243,11 +266,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="bench_out", help="output folder (bench_out)")
     p.add_argument("--sizes", default="10,100,1000", help="collection sizes (10,100,1000)")
     p.add_argument("--latent-sizes", default="1000,10000", help="latent-only sizes")
+    p.add_argument(
+        "--latent-dtype",
+        default="float32",
+        choices=("float32", "float64"),
+        help="precision of W's blocks in the latent-only runs (float32)",
+    )
     p.add_argument("--child", nargs=2, metavar=("KIND", "N"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:
         kind, n = args.child[0], int(args.child[1])
-        print(json.dumps(run_size(n) if kind == "run" else run_latent(n)))
+        print(json.dumps(run_size(n) if kind == "run" else run_latent(n, args.latent_dtype)))
         return 0
     from czo.io.atomic import atomic_write_text
     from czo.parallel import n_cores
@@ -256,10 +285,10 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     report: dict = {"runs": [], "latent_only": []}
     for n in (int(x) for x in args.sizes.split(",") if x):
-        report["runs"].append(_child("run", n))
+        report["runs"].append(_child("run", n, args.latent_dtype))
         print(f"{n} shapes: {report['runs'][-1]}", flush=True)
     for n in (int(x) for x in args.latent_sizes.split(",") if x):
-        report["latent_only"].append(_child("latent", n))
+        report["latent_only"].append(_child("latent", n, args.latent_dtype))
         print(f"latent only, {n} shapes: {report['latent_only'][-1]}", flush=True)
     atomic_write_text(out / "scale.json", json.dumps(report, indent=1) + "\n")
     atomic_write_text(out / "scale.md", format_tables(report, n_cores()))

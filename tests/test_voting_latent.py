@@ -261,3 +261,44 @@ def test_orthonormalize_columns_is_the_nearest_orthonormal_matrix():
     R = np.linalg.qr(rng.standard_normal((9, 9)))[0]
     np.testing.assert_allclose(orthonormalize_columns(Y @ R), Q @ R, atol=1e-12)
     np.testing.assert_allclose(orthonormalize_columns(Q), Q, atol=1e-12)
+
+
+def test_row_block_products_in_place_match_numpy(monkeypatch):
+    # Chunks of 3 rows inside blocks of 7 and 6 rows: every chunk boundary is crossed.
+    monkeypatch.setattr(RowBlocks, "CHUNK_ROWS", 3)
+    rng = np.random.default_rng(0)
+    with ThreadPoolExecutor(2) as pool:
+        rows = RowBlocks(np.array([0, 7, 13]), pool)
+        A = rng.standard_normal((13, 9))
+        C = rng.standard_normal((5, 4))
+        S = A.copy()
+        rows.transform(S, C)  # S[:, :4] = S[:, :5] C, the other columns untouched
+        np.testing.assert_allclose(S[:, :4], A[:, :5] @ C, rtol=1e-13)
+        np.testing.assert_array_equal(S[:, 4:], A[:, 4:])
+        Q = np.linalg.qr(rng.standard_normal((13, 3)))[0]
+        H = A[:, :6].copy()
+        rows.project_out(H, Q)
+        np.testing.assert_allclose(H, A[:, :6] - Q @ (Q.T @ A[:, :6]), atol=1e-13)
+        out = np.zeros((13, 8))
+        B = rows.orthonormalize(A[:, :5], out=out[:, 2:])  # into a view of a wider array
+        np.testing.assert_allclose(B.T @ B, np.eye(5), atol=1e-12)
+        np.testing.assert_array_equal(out[:, 2:7], B)
+        assert np.linalg.matrix_rank(np.hstack([B, A[:, :5]])) == 5  # same column space
+
+
+def test_float32_blocks_give_the_dense_eigenvectors_to_float32_accuracy():
+    n, k = 30, 12
+    fmaps, w = noisy_network(n, k)
+    W = latent_block_matrix(fmaps, w, n, k)
+    X = np.random.default_rng(2).standard_normal((n * k, 4))
+    op = LatentOperator(fmaps, w, n, k, np.array([0, n]), dtype=np.float32)
+    assert op.blocks.dtype == np.float32 and op.diag.dtype == np.float32
+    WX = op(X)
+    assert WX.dtype == np.float64
+    err = np.abs(WX - W @ X).max() / (np.abs(W).max() * np.abs(X).max())
+    assert 0 < err < 1e-5  # float32 arithmetic: not exact, within its precision
+    vals, vecs = np.linalg.eigh(W)
+    sol = latent_eigenvectors(fmaps, w, n, k, 9, dense_max=0, tol=1e-5, dtype=np.float32)
+    np.testing.assert_allclose(sol.values[:9], vals[:9], rtol=1e-4)
+    X9 = sol.vectors.reshape(n * k, -1)[:, :9]
+    assert np.linalg.svd(vecs[:, :9].T @ X9, compute_uv=False).min() > 1 - 1e-6

@@ -221,14 +221,16 @@ class ConsistentZoomOut:
             # vertex with the mass-weighted pseudo-inverse: a start that depended on the
             # farthest-point samples made some collections converge to a partly flipped
             # shape for some sample seeds (docs/benchmarks.md).
+            # Every vertex: each edge task forms its source's pseudo-inverse (k x n_i)
+            # itself: held for all shapes at once it was the largest array of the run.
             if on_vertices:
-                pinvs = [run.submit(basis_pinv_mass, d, k) for d in data]
+                sources = data
             else:
-                pinvs = [run.submit(factor_pinv, f, k) for f in factors]
+                sources = [run.submit(factor_pinv, f, k) for f in factors]
             if t == 0:
                 keys = network.edges
                 tasks = [
-                    run.submit(encode_edge, pinvs[i], data[j], network.maps[(i, j)], k)
+                    run.submit(_encode_given, sources[i], data[j], network.maps[(i, j)], k)
                     for i, j in keys
                 ]
             else:
@@ -236,7 +238,7 @@ class ConsistentZoomOut:
                 tasks = [
                     run.submit(
                         _encode_from_pair,
-                        pinvs[i],
+                        sources[i],
                         data[j] if on_vertices else factors[j],
                         nn[(min(i, j), max(i, j))],
                         int(i > j),
@@ -245,7 +247,7 @@ class ConsistentZoomOut:
                     for i, j in keys
                 ]
             fmaps = {(j, i): C for (i, j), C in zip(keys, run.gather(tasks), strict=True)}
-            del pinvs, tasks
+            del sources, tasks
             watch.lap("encode")
             if self.iso:
                 fmaps = symmetrize(fmaps, self.symmetrize_by)
@@ -337,8 +339,16 @@ def _pair_maps(emb_a: np.ndarray, emb_b: np.ndarray, dtype: type) -> tuple[np.nd
     return mutual_nearest_neighbors(emb_a, emb_b, dtype=dtype)
 
 
+def _encode_given(
+    source: SampledBasis, target: SampledBasis, images: np.ndarray, k: int
+) -> np.ndarray:
+    """Eq. (1) on every vertex (:func:`encode_edge`) of the given map ``images`` ``(n_i,)``
+    with the source's mass-weighted pseudo-inverse (:func:`basis_pinv_mass`)."""
+    return encode_edge(basis_pinv_mass(source, k), target, images, k)
+
+
 def _encode_from_pair(
-    pinv_i: np.ndarray,
+    source: np.ndarray | SampledBasis,
     target: SampledBasis | SampleFactor,
     pair_maps: tuple[np.ndarray, np.ndarray],
     side: int,
@@ -346,11 +356,13 @@ def _encode_from_pair(
 ) -> np.ndarray:
     """Eq. (1) with the images given by the maps of the pair ``(a, b)``, ``a < b``
     (:func:`mutual_nearest_neighbors`; ``side`` 0 for ``a -> b``, 1 for ``b -> a``):
-    between all vertices (:func:`encode_edge`, ``target`` a :class:`SampledBasis`) or
-    between the samples (:func:`encode_on_samples`, ``target`` a :class:`SampleFactor`)."""
+    between all vertices (:func:`encode_edge`, ``source`` and ``target`` a
+    :class:`SampledBasis`, the source's :func:`basis_pinv_mass` formed here) or between
+    the samples (:func:`encode_on_samples`, ``source`` the ``(k, n_samples)``
+    :func:`factor_pinv` of the source, ``target`` a :class:`SampleFactor`)."""
     if isinstance(target, SampleFactor):
-        return encode_on_samples(pinv_i, target, pair_maps[side], k)
-    return encode_edge(pinv_i, target, pair_maps[side], k)
+        return encode_on_samples(source, target, pair_maps[side], k)
+    return encode_edge(basis_pinv_mass(source, k), target, pair_maps[side], k)
 
 
 def symmetrize(

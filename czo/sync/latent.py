@@ -134,6 +134,7 @@ def latent_eigenvectors(
     tol: float = DEFAULT_TOL,
     start: LatentEigenvectors | None = None,
     n_threads: int | None = None,
+    dtype: type = np.float64,
 ) -> LatentEigenvectors:
     """The ``m`` smallest eigenpairs of ``W`` (module docstring).
 
@@ -148,6 +149,8 @@ def latent_eigenvectors(
         padded with zero rows for the new dimensions, start LOBPCG; the other wanted columns
         start as unit vectors carried along a spanning tree of the network.
     n_threads : threads for the iterative solver (default: the cores), one BLAS thread each.
+    dtype : precision of the iterative solver's blocks of ``W`` and of its products with
+        them (:class:`~czo.sync.latent_solver.LatentOperator`); the rest is float64.
     """
     m = k if m is None else m
     N = n_shapes * k
@@ -159,7 +162,7 @@ def latent_eigenvectors(
     threads = n_threads or n_cores()
     shape_bounds = np.linspace(0, n_shapes, min(threads, n_shapes) + 1).round().astype(np.int64)
     with ThreadPoolExecutor(threads) as pool, threadpool_limits(1):
-        op = LatentOperator(fmaps, weights, n_shapes, k, shape_bounds, pool)
+        op = LatentOperator(fmaps, weights, n_shapes, k, shape_bounds, pool, dtype)
         precond = TwoLevelPreconditioner(op, fmaps, weights)
         # Start: the previous solution's vectors, extra ones included (zero rows for the new
         # dimensions), then unit vectors of the dimensions no start vector covers carried

@@ -7,7 +7,11 @@ so a product ``W X`` (``X`` of ``p`` columns) costs ``O((n + |E|) k^2 p)`` and t
 and Lehoucq (2006): ``X`` and the search directions ``P`` are orthonormal and mutually
 orthogonal, built in coefficient space, so each iteration costs one product with the new
 preconditioned residuals and ``O(N p^2)`` dense work, all split over row blocks with one
-BLAS thread each.
+BLAS thread each.  ``[X | P | H]`` and its image live in two ``(N, 3 p)`` workspaces updated
+in place (one product with the Rayleigh-Ritz coefficients each, no ``(N, p)`` temporaries:
+allocating them cost more than the products on the 2-core machine).  The blocks of ``W``
+may be kept in float32 (``dtype``): half the memory and the time of a product, the same
+eigenvectors to float32 accuracy (docs/benchmarks.md).
 
 Preconditioner (:class:`TwoLevelPreconditioner`), additive two-level:
 ``M r = D^-1 r + P_c (P_c^T W P_c)^-1 P_c^T r``.  ``D^-1`` inverts the ``k x k`` diagonal
@@ -22,19 +26,22 @@ dense but small.  The same transports, taken from the root of the whole tree
 
 Measured (FAUST_r, ``n k = 10^4``, tolerance ``1e-4``; docs/benchmarks.md): 18 iterations
 with this preconditioner, 19 with block Jacobi alone, 13 with the exact inverse of ``W``: the
-spectrum has no gap at ``k``, and its clustered top sets the count.
+spectrum has no gap at ``k``, and its clustered top sets the count.  On a 1000-shape network
+(``n k = 6 10^4``, ``k = 60``) the coarse space matters: 23 iterations with ``coarse_max =
+1000``, 16 with 4000 (default), 12 with 12000 at twice the cost.  The transports and the
+coarse matrix are built one tree level / one batch of blocks at a time.
 """
 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-from scipy.linalg.blas import dgemm
+from scipy.linalg.blas import get_blas_funcs
 from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
 from threadpoolctl import threadpool_limits
 
@@ -55,7 +62,15 @@ class RowBlocks:
     bounds : ``(t + 1,)`` increasing row offsets, ``bounds[0] = 0``, ``bounds[-1] = N``.
     pool : threads running the blocks (``None``: one after the other).  Results do not
         depend on the pool: every sum over blocks is taken in block order.
+
+    Notes
+    -----
+    Products that replace or update an array work in place on chunks of
+    :data:`CHUNK_ROWS` rows, so that no ``(N, c)`` temporary is allocated (on this machine a
+    fresh ``N x c`` temporary per product cost more than the product itself).
     """
+
+    CHUNK_ROWS = 4096
 
     def __init__(self, bounds: np.ndarray, pool: ThreadPoolExecutor | None) -> None:
         self.bounds = np.asarray(bounds, dtype=np.int64)
@@ -73,23 +88,38 @@ class RowBlocks:
             return [one(t) for t in blocks]
         return list(self.pool.map(one, blocks))
 
+    def chunks(self, fn: Callable[[int, int], None]) -> None:
+        """``fn(lo, hi)`` on chunks of at most :data:`CHUNK_ROWS` rows of every block."""
+
+        def run(lo: int, hi: int) -> None:
+            for a in range(lo, hi, self.CHUNK_ROWS):
+                fn(a, min(a + self.CHUNK_ROWS, hi))
+
+        self.map(run)
+
     def gram(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
         """``A^T B``, shape ``(a, b)``, for ``A (N, a)`` and ``B (N, b)``."""
         parts = self.map(lambda lo, hi: A[lo:hi].T @ B[lo:hi])
         return sum(parts[1:], parts[0])
 
-    def combine(self, terms: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-        """``sum_t A_t C_t``, shape ``(N, c)``, for ``A_t (N, a_t)`` and ``C_t (a_t, c)``."""
-        N, c = terms[0][0].shape[0], terms[0][1].shape[1]
-        out = np.empty((N, c))
-
-        def fill(lo: int, hi: int) -> None:
-            out[lo:hi] = terms[0][0][lo:hi] @ terms[0][1]
-            for A, C in terms[1:]:
-                out[lo:hi] += A[lo:hi] @ C
-
-        self.map(fill)
+    def product(self, A: np.ndarray, C: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``A C`` ``(N, c)`` for ``A (N, a)`` and ``C (a, c)``, into ``out`` (a view may do)."""
+        out = np.empty((A.shape[0], C.shape[1])) if out is None else out
+        self.map(lambda lo, hi: np.matmul(A[lo:hi], C, out=out[lo:hi]))
         return out
+
+    def transform(self, A: np.ndarray, C: np.ndarray) -> None:
+        """``A[:, :c] = A[:, :a] C`` in place for ``A (N, >= max(a, c))``, ``C (a, c)``."""
+        a, c = C.shape
+
+        def part(lo: int, hi: int) -> None:
+            A[lo:hi, :c] = A[lo:hi, :a] @ C
+
+        self.chunks(part)
+
+    def copy(self, out: np.ndarray, A: np.ndarray) -> None:
+        """``out[:] = A`` (``out`` may be a view of a wider array)."""
+        self.map(lambda lo, hi: np.copyto(out[lo:hi], A[lo:hi]))
 
     def column_norms(self, A: np.ndarray) -> np.ndarray:
         """Euclidean norm of every column of ``A (N, a)``."""
@@ -103,15 +133,19 @@ class RowBlocks:
         def sub(lo: int, hi: int) -> None:
             H[lo:hi] -= Q[lo:hi] @ coef
 
-        self.map(sub)
+        self.chunks(sub)
 
-    def orthonormalize(self, H: np.ndarray, drop: float = 1e-10) -> np.ndarray:
-        """Orthonormal basis of the columns of ``H (N, a)`` (SVQB; near-dependent ones dropped)."""
+    def orthonormalize(
+        self, H: np.ndarray, drop: float = 1e-10, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Orthonormal basis of the columns of ``H (N, a)`` (SVQB; near-dependent ones
+        dropped), written into the first columns of ``out`` (``(N, >= a)``) if given."""
         G = self.gram(H, H)
         d = 1.0 / np.sqrt(np.maximum(np.diag(G), np.finfo(float).tiny))
         vals, vecs = np.linalg.eigh(G * d[:, None] * d[None, :])
         keep = vals > drop * vals[-1]
-        return self.combine([(H, (d[:, None] * vecs[:, keep]) / np.sqrt(vals[keep]))])
+        C = (d[:, None] * vecs[:, keep]) / np.sqrt(vals[keep])
+        return self.product(H, C, None if out is None else out[:, : C.shape[1]])
 
 
 class LatentOperator:
@@ -123,18 +157,20 @@ class LatentOperator:
     n_shapes, k : ``W`` is ``(n_shapes k, n_shapes k)``.
     shape_bounds : ``(t + 1,)`` shape offsets of the row blocks handled by each thread.
     pool : threads (``None``: serial).
+    dtype : precision of the stored blocks and of the products (``float32`` halves the
+        memory and the time of a product; the result is returned in the precision of ``X``).
 
     Attributes
     ----------
-    diag : ``(n, k, k)`` diagonal blocks ``W_ii`` (symmetric positive definite).
+    diag : ``(n, k, k)`` diagonal blocks ``W_ii`` (symmetric positive definite), ``dtype``.
     blocks : ``(e, k, k)`` block ``W_ab`` of each unordered linked pair ``a < b``
-        (``W_ba = W_ab^T``); pairs : ``(e, 2)`` the pairs ``(a, b)``.
+        (``W_ba = W_ab^T``), ``dtype``; pairs : ``(e, 2)`` the pairs ``(a, b)``.
     scale : mean diagonal entry of ``W``, the unit of residuals.
 
     Notes
     -----
     A product runs one thread per row block; block row ``i`` is ``W_ii X_i`` plus one
-    in-place BLAS ``dgemm`` (``beta = 1``) per neighbour, so there is no ``(e, k, p)``
+    in-place BLAS ``gemm`` (``beta = 1``) per neighbour, so there is no ``(e, k, p)``
     temporary.
     """
 
@@ -146,15 +182,18 @@ class LatentOperator:
         k: int,
         shape_bounds: np.ndarray,
         pool: ThreadPoolExecutor | None = None,
+        dtype: type = np.float64,
     ) -> None:
         self.n, self.k = n_shapes, k
+        self.dtype = np.dtype(dtype)
+        self._gemm = get_blas_funcs("gemm", dtype=self.dtype)
         self.rows = RowBlocks(shape_bounds, pool)
         index: dict[tuple[int, int], int] = {}
         for e in sorted({(min(i, j), max(i, j)) for i, j in fmaps}):
             index[e] = len(index)
         self.pairs = np.array(list(index), dtype=np.int64).reshape(-1, 2)
-        self.blocks = np.zeros((len(index), k, k))
-        self.diag = np.zeros((n_shapes, k, k))
+        self.blocks = np.zeros((len(index), k, k), dtype=self.dtype)
+        self.diag = np.zeros((n_shapes, k, k), dtype=self.dtype)
         indeg = np.zeros(n_shapes)
         by_source: list[list[tuple[int, int]]] = [[] for _ in range(n_shapes)]
         for (i, j), C in fmaps.items():
@@ -168,9 +207,11 @@ class LatentOperator:
 
         def gram(lo: int, hi: int) -> None:  # W_ii += sum_j omega_ij C_ij^T C_ij
             for i in range(lo, hi):
+                acc = np.zeros((k, k))
                 for e in by_source[i]:
                     C = np.asarray(fmaps[e], dtype=np.float64)
-                    self.diag[i] += float(weights[e]) * (C.T @ C)
+                    acc += float(weights[e]) * (C.T @ C)
+                self.diag[i] += acc
 
         self.rows.map(gram)
         self.diag[:, np.arange(k), np.arange(k)] += indeg[:, None]
@@ -183,8 +224,9 @@ class LatentOperator:
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         """``W X`` for ``X (N, p)``."""
-        X3 = np.ascontiguousarray(X).reshape(self.n, self.k, -1)
+        X3 = np.ascontiguousarray(X, dtype=self.dtype).reshape(self.n, self.k, -1)
         out = np.empty_like(X3)
+        gemm = self._gemm
 
         def part(lo: int, hi: int) -> None:
             np.matmul(self.diag[lo:hi], X3[lo:hi], out=out[lo:hi])
@@ -192,15 +234,29 @@ class LatentOperator:
                 # (W_ij X_j)^T = X_j^T W_ij^T, accumulated into out_i^T (Fortran order).
                 c = out[i].T
                 for j, t, transposed in self._row[i]:
-                    dgemm(1.0, X3[j].T, self.blocks[t].T, 1.0, c, 0, transposed, 1)
+                    gemm(1.0, X3[j].T, self.blocks[t].T, 1.0, c, 0, transposed, 1)
 
         self.rows.map(part)
-        return out.reshape(X.shape)
+        return out.reshape(X.shape).astype(X.dtype, copy=False)
 
 
-def _polar(A: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(A)
-    return U @ Vt
+_BATCH = 256
+"""Blocks per batched product when the preconditioner is set up."""
+
+
+def _polar_rows(A: np.ndarray, rows: RowBlocks) -> np.ndarray:
+    """Polar factors ``U V^T`` of a stack ``A (b, k, k)``, split over the threads of ``rows``."""
+    threads = len(rows.bounds) - 1 if rows.pool is not None else 1
+    parts = np.array_split(np.arange(len(A)), max(1, min(threads, len(A))))
+
+    def one(idx: np.ndarray) -> np.ndarray:
+        with threadpool_limits(1):
+            U, _, Vt = np.linalg.svd(A[idx])
+            return U @ Vt
+
+    if len(parts) == 1:
+        return one(parts[0])
+    return np.concatenate(list(rows.pool.map(one, parts)))
 
 
 def tree_clusters(
@@ -273,41 +329,61 @@ class TwoLevelPreconditioner:
     ) -> None:
         n, k = op.n, op.k
         self.op = op
-        self.dinv = np.linalg.inv(op.diag)
+        rows = op.rows
+        self.dinv = np.empty((n, k, k))
+
+        def invert(lo: int, hi: int) -> None:
+            self.dinv[lo:hi] = np.linalg.inv(op.diag[lo:hi].astype(np.float64))
+
+        rows.map(invert)
         size = max(1, -(-n * k // coarse_max))
         cluster, parent, order = tree_clusters(n, weights, size)
         nc = int(cluster.max()) + 1
         # T_i: the identity at the cluster's root carried down the tree, T_v = polar(C_uv T_u).
         # G_c: the same from the root of the whole tree, one rotation per cluster (polar(A R)
         # = polar(A) R for orthogonal R), so T_i G_c(i) is the global transport of shape i.
+        # One breadth-first level at a time, its polar factors split over the threads.
         T = np.empty((n, k, k))
         G = np.empty((nc, k, k))
-        for v in order:
-            u = parent[v]
-            if u >= 0 and cluster[u] == cluster[v]:
-                T[v] = _polar(_transport(fmaps, u, v) @ T[u])
-                continue
-            T[v] = np.eye(k)
-            G[cluster[v]] = (
-                np.eye(k) if u < 0 else _polar(_transport(fmaps, u, v) @ T[u] @ G[cluster[u]])
-            )
+        T[order[0]] = G[cluster[order[0]]] = np.eye(k)
+        depth = np.zeros(n, dtype=np.int64)
+        for v in order[1:]:
+            depth[v] = depth[parent[v]] + 1
+        level_of = depth[order]
+        for d in range(1, int(depth.max()) + 1 if n > 1 else 1):
+            level = order[level_of == d]
+            up = parent[level]
+            inner = cluster[up] == cluster[level]
+            A = np.stack([_transport(fmaps, u, v) for u, v in zip(up, level, strict=True)])
+            A = np.matmul(A, T[up])
+            A[~inner] = np.matmul(A[~inner], G[cluster[up[~inner]]])
+            Q = _polar_rows(A, rows)
+            T[level[inner]] = Q[inner]
+            T[level[~inner]] = np.eye(k)
+            G[cluster[level[~inner]]] = Q[~inner]
         self._global = G
         T /= np.sqrt(np.bincount(cluster, minlength=nc)[cluster])[:, None, None]
         self.T, self.cluster, self.n_clusters = T, cluster, nc
-        # Coarse matrix P_c^T W P_c, block (c, d) = sum of T_a^T W_ab T_b over a in c, b in d.
+        # Coarse matrix P_c^T W P_c, block (c, d) = sum of T_a^T W_ab T_b over a in c, b in d,
+        # in batches of blocks.
         Ac = np.zeros((nc, nc, k, k))
-        for a in range(n):
-            Ac[cluster[a], cluster[a]] += T[a].T @ op.diag[a] @ T[a]
-        for t, (a, b) in enumerate(op.pairs.tolist()):
-            block = T[a].T @ op.blocks[t] @ T[b]
-            Ac[cluster[a], cluster[b]] += block
-            Ac[cluster[b], cluster[a]] += block.T
+        Tt = T.transpose(0, 2, 1)
+        for lo in range(0, n, _BATCH):
+            sl = slice(lo, lo + _BATCH)
+            c = cluster[sl]
+            np.add.at(Ac, (c, c), Tt[sl] @ op.diag[sl] @ T[sl])
+        for lo in range(0, len(op.pairs), _BATCH):
+            a, b = op.pairs[lo : lo + _BATCH].T
+            block = Tt[a] @ op.blocks[lo : lo + _BATCH] @ T[b]
+            np.add.at(Ac, (cluster[a], cluster[b]), block)
+            np.add.at(Ac, (cluster[b], cluster[a]), block.transpose(0, 2, 1))
         Ac = Ac.transpose(0, 2, 1, 3).reshape(nc * k, nc * k)
         Ac = 0.5 * (Ac + Ac.T)
         # W is positive semi-definite with its wanted eigenvalues near 0: a small shift
         # keeps the coarse factor defined without changing what it amplifies.
         Ac[np.diag_indices_from(Ac)] += 1e-8 * op.scale
-        self.factor = sla.cho_factor(Ac, lower=True, overwrite_a=True, check_finite=False)
+        with threadpool_limits(max(1, len(rows.bounds) - 1)):
+            self.factor = sla.cho_factor(Ac, lower=True, overwrite_a=True, check_finite=False)
 
     def transported(self, columns: np.ndarray) -> np.ndarray:
         """Columns ``columns`` of the identity carried from the root of the spanning tree to
@@ -376,40 +452,50 @@ def lobpcg_smallest(
     -------
     values : ``(p,)`` ascending Ritz values; vectors : ``(N, p)`` orthonormal Ritz vectors;
     iterations : int.
+
+    Notes
+    -----
+    The basis ``S = [X | P | H]`` and its image ``A S`` live in two ``(N, 3 p)``
+    workspaces: the Rayleigh-Ritz update of ``X`` and ``P`` (and of ``A X``, ``A P``) is one
+    in-place product with the coefficient matrix, and the Gram matrix needs only
+    ``S^T (A H)``, the rest being known in coefficient space.
     """
     X = rows.orthonormalize(X0)
     if X.shape[1] < m:
         raise ValueError(f"start block has rank {X.shape[1]} < {m}")
-    AX = op(X)
-    theta, V = np.linalg.eigh(_sym(rows.gram(X, AX)))
-    X, AX = rows.combine([(X, V)]), rows.combine([(AX, V)])
-    p = X.shape[1]
-    P = AP = XAP = PAP = None
+    N, p = X.shape
+    S, AS = np.empty((N, 3 * p)), np.empty((N, 3 * p))
+    rows.copy(S[:, :p], X)
+    rows.copy(AS[:, :p], op(X))
+    del X
+    theta, V = np.linalg.eigh(_sym(rows.gram(S[:, :p], AS[:, :p])))
+    rows.transform(S, V)
+    rows.transform(AS, V)
+    R = np.empty((N, p))
+    q = 0  # columns of P = S[:, p : p + q]
+    XAP, PAP = np.zeros((p, 0)), np.zeros((0, 0))
     for it in range(maxiter):
-        R, norms = _residuals(rows, X, AX, theta)
+        norms = _residuals(rows, S[:, :p], AS[:, :p], theta, R)
         active = norms > tol
         if not active[:m].any():
-            return theta, X, it
-        H = np.ascontiguousarray(precond(R[:, active]))
+            return theta, np.ascontiguousarray(S[:, :p]), it
+        H = np.ascontiguousarray(precond(R if active.all() else R[:, active]))
         before = rows.column_norms(H)
         for _ in range(2):
-            rows.project_out(H, X)
-            if P is not None:
-                rows.project_out(H, P)
+            rows.project_out(H, S[:, : p + q])
             # A second pass only where cancellation lost digits (Daniel-Gragg-Kaufman-Stewart).
             if (rows.column_norms(H) > 0.1 * before).all():
                 break
-        H = rows.orthonormalize(H)
-        AH = op(H)
-        S, AS = [X, H], [AX, AH]
-        XAH, HAH = rows.gram(X, AH), rows.gram(H, AH)
-        if P is None:
-            G = np.block([[np.diag(theta), XAH], [XAH.T, HAH]])
-        else:
-            PAH = rows.gram(P, AH)
-            S, AS = [X, H, P], [AX, AH, AP]
-            G = np.block([[np.diag(theta), XAH, XAP], [XAH.T, HAH, PAH.T], [XAP.T, PAH, PAP]])
-        G = _sym(G)
+        a = rows.orthonormalize(H, out=S[:, p + q :]).shape[1]
+        del H
+        c = p + q + a
+        rows.copy(AS[:, p + q : c], op(S[:, p + q : c]))
+        SAH = rows.gram(S[:, :c], AS[:, p + q : c])
+        G = np.zeros((c, c))
+        G[:p, :p] = np.diag(theta)
+        G[:p, p : p + q], G[p : p + q, p : p + q] = XAP, PAP
+        G[:, p + q :] = SAH
+        G = _sym(np.triu(G) + np.triu(G, 1).T)
         vals, V = np.linalg.eigh(G)
         theta, V1 = vals[:p], V[:, :p]
         # Next directions, for the columns still active: the new Ritz vectors' part outside
@@ -422,32 +508,31 @@ def lobpcg_smallest(
         U, s, _ = np.linalg.svd(Z, full_matrices=False)
         Z = U[:, s > 1e-10 * max(s.max(), np.finfo(float).tiny)]
         XAP, PAP = V1.T @ G @ Z, Z.T @ G @ Z
-        offs = np.cumsum([0] + [b.shape[1] for b in S])
         coef = np.hstack([V1, Z])
-        new = rows.combine([(b, coef[offs[t] : offs[t + 1]]) for t, b in enumerate(S)])
-        anew = rows.combine([(b, coef[offs[t] : offs[t + 1]]) for t, b in enumerate(AS)])
-        X, P, AX, AP = new[:, :p], new[:, p:], anew[:, :p], anew[:, p:]
+        rows.transform(S[:, :c], coef)
+        rows.transform(AS[:, :c], coef)
+        q = Z.shape[1]
     warnings.warn(
         f"latent eigensolver: {int(active[:m].sum())} of {m} eigenpairs above the residual "
         f"tolerance after {maxiter} iterations",
         RuntimeWarning,
         stacklevel=2,
     )
-    return theta, X, maxiter
+    return theta, np.ascontiguousarray(S[:, :p]), maxiter
 
 
 def _residuals(
-    rows: RowBlocks, X: np.ndarray, AX: np.ndarray, theta: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """``R = A X - X diag(theta)`` ``(N, p)`` and its column norms ``(p,)``."""
-    R = np.empty_like(X)
+    rows: RowBlocks, X: np.ndarray, AX: np.ndarray, theta: np.ndarray, R: np.ndarray
+) -> np.ndarray:
+    """``R = A X - X diag(theta)`` into ``R (N, p)``; returns its column norms ``(p,)``."""
 
     def part(lo: int, hi: int) -> np.ndarray:
-        np.subtract(AX[lo:hi], X[lo:hi] * theta, out=R[lo:hi])
+        np.multiply(X[lo:hi], theta, out=R[lo:hi])
+        np.subtract(AX[lo:hi], R[lo:hi], out=R[lo:hi])
         return np.einsum("ij,ij->j", R[lo:hi], R[lo:hi])
 
     sq = rows.map(part)
-    return R, np.sqrt(sum(sq[1:], sq[0]))
+    return np.sqrt(sum(sq[1:], sq[0]))
 
 
 def _sym(G: np.ndarray) -> np.ndarray:
