@@ -3,7 +3,7 @@ import pytest
 from scipy.spatial.distance import cdist
 
 from czo.geometry.spectral import compute_basis
-from czo.maps.knn import mutual_nearest_neighbors, nearest_neighbors
+from czo.maps.knn import mutual_nearest_neighbors, nearest_neighbors, nearest_neighbors_checked
 from tests.conftest import sphere_mesh
 
 
@@ -120,3 +120,23 @@ def test_czo_result_edge_maps_are_both_directions_of_each_pair():
     p01, p10 = res.p2p_pair("a", "b", dtype=np.float64)
     np.testing.assert_array_equal(p01, maps[(0, 1)])
     np.testing.assert_array_equal(p10, maps[(1, 0)])
+
+
+def test_checked_search_is_the_float64_search_with_near_ties():
+    rng = np.random.default_rng(9)
+    # 2000 x 1500: several row tiles (2 MiB / (4 bytes x 1500) = 349 rows), two threads.
+    X = rng.standard_normal((2000, 60))
+    Y = rng.standard_normal((1500, 60))
+    # Near-ties below float32 resolution: a copy of a point moved by 1e-9, whose float32
+    # scores equal the original's, and exact duplicates (the lower index wins).
+    Y[700] = X[3] + 1e-3
+    Y[701] = Y[700] + 1e-9 * rng.standard_normal(60)
+    Y[1400] = Y[20]
+    X[5] = Y[1400] + 1e-4
+    d = cdist(X, Y)
+    exact = d.argmin(axis=1)
+    assert exact[5] == 20
+    for n_jobs in (1, 2):
+        np.testing.assert_array_equal(nearest_neighbors_checked(X, Y, n_jobs=n_jobs), exact)
+    with pytest.raises(ValueError, match="do not match"):
+        nearest_neighbors_checked(X, Y[:, :5])

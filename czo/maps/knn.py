@@ -21,7 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-__all__ = ["nearest_neighbors", "mutual_nearest_neighbors"]
+__all__ = ["nearest_neighbors", "nearest_neighbors_checked", "mutual_nearest_neighbors"]
 
 # A 256 x 1024 score block, 2 MiB in float64: in a core's L2 for the argmin pass (retuned on
 # ZoomOut's 1000-sample and 5k-vertex searches at d = 20-100: docs/benchmarks.md).
@@ -120,6 +120,86 @@ def nearest_neighbors(
         return idx
     diff = np.asarray(X, dtype=np.float64) - np.asarray(Y, dtype=np.float64)[idx]
     return idx, np.sqrt(np.einsum("ij,ij->i", diff, diff))
+
+
+def nearest_neighbors_checked(
+    X: np.ndarray, Y: np.ndarray, *, n_jobs: int | None = None
+) -> np.ndarray:
+    """:func:`nearest_neighbors` in float64 at about float32's cost: float32 scores, the
+    near-ties of each row scored again in float64.
+
+    The scores ``||y||^2 - 2 x.y`` of a tile of query rows against every point come from
+    one float32 GEMM.  Rounding the inputs to float32 and the float32 dot products move a
+    score by at most ``B = (d + 4) u (2 ||x|| max ||y|| + max ||y||^2)`` (``u = 2^-24``),
+    so the float64 minimiser of a row lies within ``2 B`` of the row's float32 minimum.
+    Where that interval holds another point (a near-tie, rare between distinct points),
+    those points are scored in float64 and the lowest wins (ties: the lower index).  The
+    result is the float64 nearest neighbour up to float64 rounding of exact near-ties.
+
+    Parameters
+    ----------
+    X : (n_x, d) queries.
+    Y : (n_y, d) points searched.
+    n_jobs : threads over row tiles, as in :func:`nearest_neighbors`.
+
+    Returns
+    -------
+    idx : (n_x,) int64
+    """
+    X = np.asarray(X, dtype=np.float64)
+    Y = np.asarray(Y, dtype=np.float64)
+    if X.ndim != 2 or Y.ndim != 2 or X.shape[1] != Y.shape[1]:
+        raise ValueError(f"nearest_neighbors_checked: shapes {X.shape} and {Y.shape} do not match")
+    if Y.shape[0] == 0:
+        raise ValueError("nearest_neighbors_checked: no points to search")
+    n_x, d = X.shape
+    n_y = Y.shape[0]
+    yy = np.einsum("ij,ij->i", Y, Y)
+    Xa = np.empty((n_x, d + 1), dtype=np.float32)
+    Xa[:, :d] = X
+    Xa[:, d] = 1.0
+    Ya = np.empty((d + 1, n_y), dtype=np.float32)
+    Ya[:d] = -2.0 * Y.T
+    Ya[d] = yy
+    y_max = float(yy.max())
+    bound = (d + 4) * 2.0**-24 * (2.0 * np.sqrt(np.einsum("ij,ij->i", X, X) * y_max) + y_max)
+    rows = max(8, _TILE_BYTES // (4 * n_y))
+    idx = np.empty(n_x, dtype=np.int64)
+
+    def search(start: int, buf: np.ndarray | None = None) -> None:
+        stop = min(start + rows, n_x)
+        if buf is None:
+            buf = np.empty((min(rows, n_x), n_y), dtype=np.float32)
+        block = buf[: stop - start]
+        np.matmul(Xa[start:stop], Ya, out=block)
+        a = block.argmin(axis=1)
+        ar = np.arange(stop - start)
+        # Rounded up, so that the float32 comparison keeps every point within 2 B.
+        thr = np.nextafter((block[ar, a] + 2.0 * bound[start:stop]).astype(np.float32), np.inf)
+        idx[start:stop] = a
+        # A near-tie: the second smallest score is within 2 B too.
+        block[ar, a] = np.inf
+        near = np.flatnonzero(block.min(axis=1) <= thr)
+        if near.size:
+            block[near, a[near]] = -np.inf  # back among the candidates
+            r, c = np.nonzero(block[near] <= thr[near, None])
+            q = start + near[r]
+            exact = yy[c] - 2.0 * np.einsum("ij,ij->i", X[q], Y[c])
+            order = np.lexsort((c, exact, r))  # by row, then score, then index
+            first = order[np.r_[True, r[order][1:] != r[order][:-1]]]
+            idx[q[first]] = c[first]
+
+    starts = range(0, n_x, rows)
+    if n_jobs is None:
+        n_jobs = os.cpu_count() or 1 if n_x * n_y >= _PARALLEL_MIN else 1
+    if n_jobs > 1 and len(starts) > 1:
+        with threadpool_limits(1), ThreadPoolExecutor(n_jobs) as pool:
+            list(pool.map(search, starts))
+    else:
+        buf = np.empty((min(rows, n_x), n_y), dtype=np.float32)
+        for start in starts:
+            search(start, buf)
+    return idx
 
 
 def mutual_nearest_neighbors(

@@ -6,8 +6,9 @@ alternately re-estimated while ``k`` grows from ``k_init`` to ``k_final``:
 ``T_ij = NN(rows of Phi_i, rows of Phi_j C_ji^T)`` (Eq. 2), then Eq. (1) at ``k + step``.
 Iterations run on farthest-point samples (the least-squares pseudo-inverses at every ``k``
 from one factorisation of the source's sampled basis,
-:func:`czo.sync.encode.factor_rows`); the dense map is recovered once at the end, by a
-float32 search (:func:`czo.maps.knn.nearest_neighbors`).
+:func:`czo.sync.encode.factor_rows`; the searches between samples in float32 with their
+near-ties checked in float64, :func:`czo.maps.knn.nearest_neighbors_checked`); the dense map
+is recovered once at the end, by a float32 search (:func:`czo.maps.knn.nearest_neighbors`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from threadpoolctl import threadpool_limits
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis
 from czo.maps.convert import check_p2p, fmap_from_p2p, p2p_from_fmap
+from czo.maps.knn import nearest_neighbors_checked
 from czo.sync.encode import factor_pinv, factor_rows
 
 __all__ = ["ZoomOutResult", "zoomout", "dimension_schedule"]
@@ -114,7 +116,9 @@ def zoomout(
         for t, k in enumerate(ks):
             fmap_ji = fmap_from_p2p(p2p_samples, basis_j.evecs[:, :k], factor_pinv(factor, k))
             if t + 1 < len(ks):
-                sub = p2p_from_fmap(fmap_ji, phi_j_samples, phi_i, n_jobs=n_jobs)
+                # Eq. (2) on the samples: float64 maps at float32 speed (checked near-ties).
+                points = phi_j_samples[:, :k] @ fmap_ji.T
+                sub = nearest_neighbors_checked(phi_i[:, :k], points, n_jobs=n_jobs)
                 p2p_samples = samples_j[sub]
     # The dense map in float32: twice as fast, metrics unchanged (docs/benchmarks.md).
     dense = p2p_from_fmap(fmap_ji, basis_j.evecs, basis_i.evecs, n_jobs=n_jobs, dtype=np.float32)
