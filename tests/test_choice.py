@@ -86,3 +86,14 @@ def test_auto_checks_its_parameters():
         AutoConsistentZoomOut(weighting="majority")
     with pytest.raises(TypeError, match="no parameter 'iso'"):
         make_method("auto", iso=True)
+    with pytest.raises(TypeError, match="chooses iso"):
+        AutoConsistentZoomOut(iso=True)
+
+
+def test_auto_has_consistent_zoomouts_parameters_and_defaults():
+    ref = ConsistentZoomOut(latent_fraction=0.8).get_params()
+    got = AutoConsistentZoomOut(latent_fraction=0.8).get_params()
+    assert got.pop("iso_threshold") == ISO_THRESHOLD
+    assert got.pop("orthonormalize") is None
+    del ref["iso"], ref["orthonormalize"]
+    assert got == ref

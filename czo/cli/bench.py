@@ -6,10 +6,15 @@ import argparse
 from collections.abc import Callable
 from pathlib import Path
 
-from czo.cli.common import CLIError, check_out_folder, parse_schedule
+from czo.cli.common import (
+    CLIError,
+    add_hypotheses_option,
+    check_out_folder,
+    parse_hypotheses,
+    parse_schedule,
+)
 from czo.evaluation.benchmark import BenchmarkConfig, run_benchmark
 from czo.evaluation.report import format_table, write_report
-from czo.initial_maps.hypotheses import DEFAULT_HYPOTHESES, check_hypotheses
 from czo.methods import METHODS
 
 
@@ -43,13 +48,7 @@ def add_bench_arguments(p) -> None:
         required=True,
         help="an [init_maps.NAME] set of the dataset, 'auto' or 'landmarks:L'",
     )
-    p.add_argument(
-        "--hypotheses",
-        default=",".join(DEFAULT_HYPOTHESES),
-        metavar="H,H",
-        help="with --init auto: candidates per edge among fmap,transpose,rigid "
-        "(default fmap,transpose; 'fmap': one map per edge)",
-    )
+    add_hypotheses_option(p)
     p.add_argument(
         "--methods",
         default="zoomout,czo,czo-iso",
@@ -98,10 +97,7 @@ def bench_from_args(args, say: Callable[[str], None]) -> Path:
     ):
         if value < least:
             raise CLIError(f"{name} must be >= {least}, got {value}")
-    try:
-        hypotheses = check_hypotheses(args.hypotheses)
-    except ValueError as exc:
-        raise CLIError(f"--hypotheses: {exc}") from None
+    hypotheses = parse_hypotheses(args.hypotheses)
     out = Path(args.out)
     check_out_folder(out)
     config = BenchmarkConfig(

@@ -3,6 +3,7 @@ looking up shapes and maps of a result, and reloading a result's meshes."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from collections.abc import Callable, Iterable, Sequence
@@ -13,6 +14,7 @@ from tqdm import tqdm
 
 from czo.errors import CZOError, NetworkError
 from czo.geometry.mesh import Mesh, mesh_hash
+from czo.initial_maps.hypotheses import DEFAULT_HYPOTHESES, check_hypotheses
 from czo.io.atomic import unwritable_reason
 from czo.io.folders import find_meshes, unique_stems
 from czo.io.meshes import MESH_SUFFIXES, load_mesh
@@ -47,6 +49,25 @@ def parse_schedule(text: str) -> tuple[int, int, int]:
     if len(parts) != 3 or not (1 <= parts[0] <= parts[1]) or parts[2] < 1:
         raise CLIError(f"--k must be K_INIT:K_FINAL:STEP with 1 <= K_INIT <= K_FINAL, got {text!r}")
     return parts[0], parts[1], parts[2]
+
+
+def add_hypotheses_option(parser: argparse.ArgumentParser) -> None:
+    """``--hypotheses``: the candidate maps per edge of the automatic initial maps."""
+    parser.add_argument(
+        "--hypotheses",
+        default=",".join(DEFAULT_HYPOTHESES),
+        metavar="H,H",
+        help="automatic maps: candidates per edge the network chooses from, among "
+        "fmap,transpose,rigid (default fmap,transpose; 'fmap': one map per edge, no choice)",
+    )
+
+
+def parse_hypotheses(text: str) -> tuple[str, ...]:
+    """``--hypotheses`` checked (:func:`czo.initial_maps.hypotheses.check_hypotheses`)."""
+    try:
+        return check_hypotheses(text)
+    except ValueError as exc:
+        raise CLIError(f"--hypotheses: {exc}") from None
 
 
 def parse_topology(spec: str, names: Sequence[str], bases: Sequence) -> list[tuple[int, int]]:

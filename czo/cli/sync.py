@@ -14,8 +14,10 @@ import numpy as np
 
 from czo.cli.common import (
     CLIError,
+    add_hypotheses_option,
     check_out,
     format_error,
+    parse_hypotheses,
     parse_schedule,
     parse_topology,
     progress_bar,
@@ -24,7 +26,6 @@ from czo.evaluation.quality import network_map_quality, network_probes, summary_
 from czo.evaluation.summary import SUMMARY_VERTICES, network_consistency
 from czo.geometry.shape import prepare_shapes
 from czo.initial_maps.features import DEFAULT_K
-from czo.initial_maps.hypotheses import DEFAULT_HYPOTHESES, check_hypotheses
 from czo.initial_maps.network import automatic_init, init_network
 from czo.io.folders import find_meshes, load_meshes, read_landmark_folder, read_map_folder
 from czo.io.results import ResultMeta, save_result
@@ -56,10 +57,7 @@ def cmd_sync(args: argparse.Namespace) -> int:
     for option, folder in (("--maps", args.maps), ("--landmarks", args.landmarks)):
         if folder is not None and not Path(folder).is_dir():
             raise CLIError(f"{option}: folder not found: {folder}")
-    try:
-        args.hypotheses = check_hypotheses(args.hypotheses)
-    except ValueError as exc:
-        raise CLIError(f"--hypotheses: {exc}") from None
+    args.hypotheses = parse_hypotheses(args.hypotheses)
     if args.jobs is not None and args.jobs < 1:
         raise CLIError(f"--jobs must be >= 1, got {args.jobs}")
     if args.scheduler is not None:
@@ -262,13 +260,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="edges for --landmarks/--auto: all pairs (default), K shape-DNA neighbours, or a "
         "file of 'A B' pairs (both directions)",
     )
-    p.add_argument(
-        "--hypotheses",
-        default=",".join(DEFAULT_HYPOTHESES),
-        metavar="H,H",
-        help="automatic maps: candidates per edge the network chooses from, among "
-        "fmap,transpose,rigid (default fmap,transpose; 'fmap': one map per edge, no choice)",
-    )
+    add_hypotheses_option(p)
     p.add_argument(
         "--method",
         default="auto",

@@ -21,8 +21,8 @@ two (their geometric mean, rounded).  The cost is one pass over the eigenvalues.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import Executor
+import inspect
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -32,7 +32,6 @@ from czo.geometry.shape import Shape
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.parallel import runner_for
 from czo.sync.consistent import ConsistentZoomOut
-from czo.sync.latent import DEFAULT_TOL
 from czo.sync.result import CZOResult
 
 __all__ = [
@@ -166,53 +165,23 @@ class AutoConsistentZoomOut:
     ('czo-iso', True)
     """
 
-    def __init__(
-        self,
-        *,
-        k_init: int = 20,
-        k_final: int = 100,
-        step: int = 5,
-        iso_threshold: float = ISO_THRESHOLD,
-        symmetrize_by: str = "identity",
-        latent_fraction: float = 0.9,
-        latent_truncation: str = "consistent",
-        dense_last: bool = True,
-        orthonormalize: bool | None = None,
-        weighting: str = "voting",
-        max_cycles_per_edge: int | None = 50,
-        dense_max: int = 2000,
-        latent_tol: float = DEFAULT_TOL,
-        seed: int = 0,
-        executor: Executor | None = None,
-        progress: Callable[[Iterable], Iterable] | None = None,
-    ) -> None:
+    def __init__(self, *, iso_threshold: float = ISO_THRESHOLD, **params) -> None:
         if not (np.isfinite(iso_threshold) and iso_threshold >= 0):
             raise ValueError(f"iso_threshold must be a finite number >= 0, got {iso_threshold}")
+        if "iso" in params:
+            raise TypeError("AutoConsistentZoomOut chooses iso itself: do not pass it")
         self.iso_threshold = iso_threshold
-        self._params = {
-            "k_init": k_init,
-            "k_final": k_final,
-            "step": step,
-            "symmetrize_by": symmetrize_by,
-            "latent_fraction": latent_fraction,
-            "latent_truncation": latent_truncation,
-            "dense_last": dense_last,
-            "orthonormalize": orthonormalize,
-            "weighting": weighting,
-            "max_cycles_per_edge": max_cycles_per_edge,
-            "dense_max": dense_max,
-            "latent_tol": latent_tol,
-            "seed": seed,
-            "executor": executor,
-            "progress": progress,
-        }
-        # Checks every parameter now, as the estimator it will build would.
-        ConsistentZoomOut(iso=True, **self._params)
+        self._params = params
+        # Checks every parameter now (names included), as the estimator it will build would.
+        self._template = ConsistentZoomOut(iso=True, **params)
         self.choice: MethodChoice | None = None
 
     def get_params(self) -> dict:
         """Constructor parameters (without ``executor`` and ``progress``)."""
-        out = {k: v for k, v in self._params.items() if k not in ("executor", "progress")}
+        out = self._template.get_params()
+        del out["iso"]
+        # Resolved by the chosen iso at fit time (None: on for CZO-iso, off for CZO).
+        out["orthonormalize"] = self._params.get("orthonormalize")
         return {**out, "iso_threshold": self.iso_threshold}
 
     def fit(self, shapes: Sequence[Shape], network: MapNetwork) -> CZOResult:
@@ -224,7 +193,7 @@ class AutoConsistentZoomOut:
         ``"method_choice"``.
         """
         check_fit_inputs(
-            shapes, network, self._params["k_final"], type(self).__name__, connected=True
+            shapes, network, self._template.k_final, type(self).__name__, connected=True
         )
         self.choice = choose_method(shapes, network, self.iso_threshold)
         est = ConsistentZoomOut(iso=self.choice.method == "czo-iso", **self._params)
@@ -234,3 +203,17 @@ class AutoConsistentZoomOut:
             result = est._iterate(shapes, network, run)
         result.params = {**result.params, "method_choice": asdict(self.choice)}
         return result
+
+
+def _auto_signature() -> inspect.Signature:
+    """ConsistentZoomOut's signature without ``iso``, plus ``iso_threshold``: the parameters
+    and defaults are written once, and ``inspect`` (``make_method``, ``help``) sees them."""
+    sig = inspect.signature(ConsistentZoomOut.__init__)
+    kept = [p for p in sig.parameters.values() if p.name != "iso"]
+    threshold = inspect.Parameter(
+        "iso_threshold", inspect.Parameter.KEYWORD_ONLY, default=ISO_THRESHOLD, annotation="float"
+    )
+    return sig.replace(parameters=[kept[0], threshold, *kept[1:]])
+
+
+AutoConsistentZoomOut.__init__.__signature__ = _auto_signature()
