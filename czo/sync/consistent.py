@@ -71,6 +71,15 @@ from czo.timing import Stopwatch
 SYMMETRIZE_BY = ("orthogonality", "identity")
 """Rules of :func:`symmetrize` for the map a pair keeps."""
 
+LATENT_TRUNCATIONS = ("hybrid", "consistent", "canonical")
+"""Readings of Appendix D's ``floor(0.9 k)`` latent functions (``ConsistentZoomOut``)."""
+
+CONSISTENT_LAST = 2
+"""With ``latent_truncation="hybrid"``, the last dimensions truncated by consistency.
+Measured (20 -> 100 step 5, docs/benchmarks.md): FAUST_r the last 2 of 17 dimensions 18.81,
+the last 11 19.70, all 21.14, none 18.90; TOSCA_r the last 2 27.9, the last one 28.0, all
+27.2, none 28.4."""
+
 
 class ConsistentZoomOut:
     """Consistent ZoomOut refinement of a map network.
@@ -86,9 +95,14 @@ class ConsistentZoomOut:
         ``||C^T C - I||_F``, as pyFM 1.3.1 does (better bijectivity on camel_gallop, but a
         partly flipped TOSCA_r centaur: docs/benchmarks.md).
     latent_fraction : fraction of the CCLB kept (paper: 0.9).
-    latent_truncation : ``"consistent"`` (default): the CCLB of the ``floor(0.9 k)`` most
-        consistent latent directions; ``"canonical"``: the first ``floor(0.9 k)`` columns
-        of the CCLB of all ``k`` (:func:`czo.sync.latent.cclb`).
+    latent_truncation : which ``floor(0.9 k)`` latent functions (Appendix D's "first
+        ``floor(0.9 k)`` canonical consistent latent basis"): ``"consistent"``: the CCLB of
+        the most consistent latent directions (smallest eigenvalues of ``W``);
+        ``"canonical"``: the first columns of the CCLB of all ``k`` (lowest limit-shape
+        frequency); ``"hybrid"`` (default): canonical while the dimension grows, consistent
+        at the last :data:`CONSISTENT_LAST` dimensions of the schedule, which give the output
+        maps.  Measured (docs/benchmarks.md): FAUST_r 21.1 / 18.9 / 18.8 (consistent /
+        canonical / hybrid), TOSCA_r 27.2 / 28.4 / 27.9.
     dense_last : encode the last dimension from dense maps (Eq. 5 on every vertex at the
         previous dimension) instead of sample maps, as pyFM 1.3.1 does; costs one dense
         nearest-neighbour search per pair of shapes with an edge.
@@ -125,7 +139,7 @@ class ConsistentZoomOut:
         iso: bool = True,
         symmetrize_by: str = "identity",
         latent_fraction: float = 0.9,
-        latent_truncation: str = "consistent",
+        latent_truncation: str = "hybrid",
         dense_last: bool = True,
         orthonormalize: bool | None = None,
         weighting: str = "voting",
@@ -139,9 +153,10 @@ class ConsistentZoomOut:
         self.ks = dimension_schedule(k_init, k_final, step)
         if not 0 < latent_fraction <= 1:
             raise ValueError(f"latent_fraction must be in (0, 1], got {latent_fraction}")
-        if latent_truncation not in ("consistent", "canonical"):
+        if latent_truncation not in LATENT_TRUNCATIONS:
             raise ValueError(
-                f"latent_truncation must be 'consistent' or 'canonical', got {latent_truncation!r}"
+                f"latent_truncation must be one of {', '.join(map(repr, LATENT_TRUNCATIONS))}, "
+                f"got {latent_truncation!r}"
             )
         if symmetrize_by not in SYMMETRIZE_BY:
             raise ValueError(
@@ -265,7 +280,10 @@ class ConsistentZoomOut:
             else:
                 weights = dict.fromkeys(fmaps, 1.0)
             watch.lap("voting")
-            Ys, latent = self._latent_bases(fmaps, weights, shapes, k, latent)
+            consistent = self.latent_truncation == "consistent" or (
+                self.latent_truncation == "hybrid" and t + CONSISTENT_LAST >= len(self.ks)
+            )
+            Ys, latent = self._latent_bases(fmaps, weights, shapes, k, latent, consistent)
             del fmaps
             if self.orthonormalize:
                 Ys = [orthonormalize_columns(Y) for Y in Ys]
@@ -310,12 +328,13 @@ class ConsistentZoomOut:
         shapes: Sequence[Shape],
         k: int,
         start: LatentEigenvectors | None,
+        consistent: bool,
     ) -> tuple[list[np.ndarray], LatentEigenvectors]:
         """:func:`czo.sync.latent.cclb` warm-started from ``start`` (the previous dimension's
-        eigenvectors, extra ones included): per shape ``(k, floor(fraction k))``, and the
+        eigenvectors, extra ones included): per shape ``(k, floor(fraction k))``, the most
+        consistent directions when ``consistent``, else the first canonical ones; and the
         eigenvectors for the next dimension."""
         m = max(1, int(np.floor(self.latent_fraction * k)))
-        consistent = self.latent_truncation == "consistent"
         latent = latent_eigenvectors(
             fmaps,
             weights,
