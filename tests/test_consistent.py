@@ -217,6 +217,42 @@ def test_dense_last_encodes_the_last_dimension_from_dense_maps(collection, refin
     assert (gap < 1e-10) == dense_last
 
 
+def test_hybrid_truncation_is_canonical_then_consistent_at_the_last_two(
+    collection, refined, monkeypatch
+):
+    _, shapes = collection
+    net = MapNetwork.from_shapes(shapes, refined[0])
+    # Two dimensions: both are among the last two, so hybrid is the consistent reading.
+    two = dict(k_init=20, k_final=25, step=5)
+    a, b = (
+        ConsistentZoomOut(latent_truncation=t, **two).fit(shapes, net)
+        for t in ("hybrid", "consistent")
+    )
+    for Ya, Yb in zip(a.cclb, b.cclb, strict=True):
+        np.testing.assert_array_equal(Ya, Yb)
+    # Longer: the truncation of each dimension.
+    seen = []
+    inner = ConsistentZoomOut._latent_bases
+
+    def spy(self, fmaps, weights, shapes, k, start, consistent):
+        seen.append((k, consistent))
+        return inner(self, fmaps, weights, shapes, k, start, consistent)
+
+    monkeypatch.setattr(ConsistentZoomOut, "_latent_bases", spy)
+    for truncation, expected in (
+        ("hybrid", [False, False, True, True]),
+        ("canonical", [False] * 4),
+        ("consistent", [True] * 4),
+    ):
+        seen.clear()
+        ConsistentZoomOut(latent_truncation=truncation, k_init=20, k_final=35, step=5).fit(
+            shapes, net
+        )
+        assert seen == list(zip((20, 25, 30, 35), expected, strict=True))
+    with pytest.raises(ValueError, match="latent_truncation"):
+        ConsistentZoomOut(latent_truncation="first")
+
+
 def test_symmetrize_keeps_the_map_closer_to_identity():
     near = np.eye(3) + 0.01
     far = np.eye(3) * -1.0
