@@ -292,7 +292,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"latent only, {n} shapes: {report['latent_only'][-1]}", flush=True)
     atomic_write_text(out / "scale.json", json.dumps(report, indent=1) + "\n")
     atomic_write_text(out / "scale.md", format_tables(report, n_cores()))
-    plot(report, n_cores(), out / "scale.png")
+    if report["runs"]:  # a latent-only run has nothing to plot
+        plot(report, n_cores(), out / "scale.png")
     print(format_tables(report, n_cores()))
     return 0
 
