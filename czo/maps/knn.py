@@ -16,6 +16,7 @@ measurements").
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -31,6 +32,33 @@ _COLS = 1024
 _TILE_BYTES = 1 << 21
 # Below this many distance evaluations thread start-up costs more than it saves.
 _PARALLEL_MIN = 2_000_000
+
+
+def _jobs(n_jobs: int | None, n_x: int, n_y: int) -> int:
+    """Threads of a search: ``n_jobs``, or by default the cores for an ``n_x x n_y`` search of
+    at least :data:`_PARALLEL_MIN` scores and one thread below."""
+    if n_jobs is not None:
+        return n_jobs
+    return os.cpu_count() or 1 if n_x * n_y >= _PARALLEL_MIN else 1
+
+
+def _over_row_tiles(
+    tile: Callable[..., None],
+    starts: range,
+    n_jobs: int,
+    buf_shape: tuple[int, int],
+    dtype: type,
+) -> None:
+    """Run ``tile(start)`` for every row tile: on ``n_jobs`` threads (BLAS at one thread
+    each, a score buffer per call), or in turn with one ``buf_shape`` score buffer for all
+    tiles, ``tile(start, buf)`` (a fresh one per tile costs page faults)."""
+    if n_jobs > 1 and len(starts) > 1:
+        with threadpool_limits(1), ThreadPoolExecutor(n_jobs) as pool:
+            list(pool.map(tile, starts))
+    else:
+        buf = np.empty(buf_shape, dtype=dtype)
+        for start in starts:
+            tile(start, buf)
 
 
 def nearest_neighbors(
@@ -105,17 +133,13 @@ def nearest_neighbors(
             best_idx[better] = a[better] + t * _COLS
         idx[start:stop] = best_idx
 
-    starts = range(0, n_x, _ROWS)
-    if n_jobs is None:
-        n_jobs = os.cpu_count() or 1 if n_x * n_y >= _PARALLEL_MIN else 1
-    if n_jobs > 1 and len(starts) > 1:
-        with threadpool_limits(1), ThreadPoolExecutor(n_jobs) as pool:
-            list(pool.map(rows, starts))
-    else:
-        # One score buffer for all row tiles (a fresh one per tile costs page faults).
-        buf = np.empty((min(_ROWS, n_x), min(_COLS, n_y)), dtype=dtype)
-        for start in starts:
-            rows(start, buf)
+    _over_row_tiles(
+        rows,
+        range(0, n_x, _ROWS),
+        _jobs(n_jobs, n_x, n_y),
+        (min(_ROWS, n_x), min(_COLS, n_y)),
+        dtype,
+    )
     if not return_distances:
         return idx
     diff = np.asarray(X, dtype=np.float64) - np.asarray(Y, dtype=np.float64)[idx]
@@ -189,16 +213,9 @@ def nearest_neighbors_checked(
             first = order[np.r_[True, r[order][1:] != r[order][:-1]]]
             idx[q[first]] = c[first]
 
-    starts = range(0, n_x, rows)
-    if n_jobs is None:
-        n_jobs = os.cpu_count() or 1 if n_x * n_y >= _PARALLEL_MIN else 1
-    if n_jobs > 1 and len(starts) > 1:
-        with threadpool_limits(1), ThreadPoolExecutor(n_jobs) as pool:
-            list(pool.map(search, starts))
-    else:
-        buf = np.empty((min(rows, n_x), n_y), dtype=np.float32)
-        for start in starts:
-            search(start, buf)
+    _over_row_tiles(
+        search, range(0, n_x, rows), _jobs(n_jobs, n_x, n_y), (min(rows, n_x), n_y), np.float32
+    )
     return idx
 
 
@@ -270,8 +287,7 @@ def mutual_nearest_neighbors(
                 y_to_x[better] = a + start
         return best, y_to_x
 
-    if n_jobs is None:
-        n_jobs = os.cpu_count() or 1 if n_x * n_y >= _PARALLEL_MIN else 1
+    n_jobs = _jobs(n_jobs, n_x, n_y)
     n_parts = max(1, min(n_jobs, -(-n_x // rows)))
     if n_parts == 1:
         return x_to_y, search(0, n_x)[1]
