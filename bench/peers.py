@@ -179,6 +179,7 @@ def czo_worker(mode: str, inputs: str, out: str) -> None:
         "dense_maps_s": wall - fit_wall,
         "maps": np.concatenate(maps),
         "history_k": np.array([rec.k for rec in res.history]),
+        "selected_truncation": str(res.params.get("selected_truncation", "")),
         "stages": np.array(stages),
         "history_seconds": np.array(
             [[rec.seconds.get(s, 0.0) for s in stages] for rec in res.history]
@@ -373,12 +374,13 @@ def profile(entry: dict, bandwidth: float) -> dict:
     seconds: dict[str, float] = {}
     for t, row in enumerate(raw["history_seconds"]):
         for stage, sec in zip(stages, row, strict=True):
-            key = stage_of(stage, t, len(ks))
+            key = stage_of(stage, t, ks)
             seconds[key] = seconds.get(key, 0.0) + float(sec)
     seconds["dense maps"] = float(raw["dense_maps_s"])
     edges = sorted(set(desc["edges"]) | {(j, i) for i, j in desc["edges"]})
     n_cyc = len(three_cycles(edges, max_cycles_per_edge=50, seed=SEED))
-    work = stage_work(desc["n_vertices"], N_SAMPLES, edges, desc["edges"], ks, n_cyc)
+    select = "select" in stages
+    work = stage_work(desc["n_vertices"], N_SAMPLES, edges, desc["edges"], ks, n_cyc, select=select)
     floors = stage_floors(work, bandwidth=bandwidth)
     rows = {}
     for stage in STAGES:

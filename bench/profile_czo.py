@@ -13,8 +13,8 @@ vertices, ``E`` directed edges refined (both directions of every pair for CZO-is
 
 * ``encode``: on the samples, per shape the least-squares pseudo-inverse (Gram ``2 s k^2``,
   two triangular solves ``2 s k^2``) and per edge ``C = Phi^+ Phi[T]`` (``2 s k^2``); from
-  dense maps (the first dimension, and the last with ``dense_last``) ``2 N k^2`` per map,
-  reading the gathered rows ``N k`` floats;
+  dense maps (the first dimension, and those at ``k_final`` with ``dense_last``)
+  ``2 N k^2`` per map, reading the gathered rows ``N k`` floats;
 * ``symmetrize``: two Frobenius norms and one transpose per pair (``3 k^2`` floats each);
 * ``voting``: two ``k x k`` products per 3-cycle (``4 k^3``); the LP is not counted;
 * ``cclb``: ``W`` (``2 k^3`` per edge), the dense symmetric eigensolver of ``N = n k`` for
@@ -23,8 +23,12 @@ vertices, ``E`` directed edges refined (both directions of every pair for CZO-is
   factors (thin SVD ``6 k m^2 + 20 m^3`` and ``2 k m^2`` per shape);
 * ``p2p``: the sample embeddings (``2 s k m`` per shape) and one score matrix per pair
   (``2 s^2 m``, reading both embeddings, ``2 s m`` floats: a tiled search keeps the scores
-  in cache, so they cost no memory traffic); at the dimension before the last with
-  ``dense_last`` the same on every vertex;
+  in cache, so they cost no memory traffic); before each iteration at ``k_final`` (the
+  last of the schedule and the ``final_iterations``) with ``dense_last`` the same on every
+  vertex;
+* ``select`` (``latent_truncation="select"``): the second reading's iterations on the
+  samples (every stage above up to the first dense search, once more) and one score
+  matrix per pair on the samples to compare the two;
 * ``dense maps``: the output maps of the given edges from the final embeddings,
   ``2 N_i N_j (m + 1)`` per pair, both directions from one score matrix (tiled scores stay
   in cache: no memory floor), plus the embeddings ``Phi_i Y_i`` (``2 N k m`` per shape).
@@ -41,7 +45,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["PEAK_FLOPS", "STAGES", "stage_of", "stage_work", "stage_floors", "measure_bandwidth"]
+__all__ = [
+    "PEAK_FLOPS",
+    "STAGES",
+    "first_dense",
+    "stage_of",
+    "stage_work",
+    "stage_floors",
+    "measure_bandwidth",
+]
 
 PEAK_FLOPS = 100e9
 """Float64 GEMM peak of both cores of the project machine (measured 95-102 GFLOP/s)."""
@@ -54,22 +66,29 @@ STAGES = (
     "cclb",
     "p2p (samples)",
     "p2p (every vertex)",
+    "select",
     "dense maps",
 )
 """The stages of the profile, in pipeline order (``dense maps`` follows ``fit``).  The
 ``encode`` and ``p2p`` stages of ``fit`` are split by where they run: ``dense`` / ``every
-vertex`` at the first dimension (encode) and around the last one with ``dense_last``."""
+vertex`` at the first dimension (encode) and around the iterations at ``k_final`` with
+``dense_last``."""
 
 
-def stage_of(stage: str, t: int, n_dims: int, dense_last: bool = True) -> str:
-    """Profile stage of :data:`STAGES` that ``fit``'s stage ``stage`` at iteration ``t`` (of
-    ``n_dims``) belongs to."""
+def first_dense(ks: Sequence[int], dense_last: bool = True) -> int:
+    """Index of the first iteration of ``ks`` (dimensions of every iteration, the final
+    iterations included) encoded from maps on every vertex: the first at ``k_final``."""
+    return list(ks).index(ks[-1]) if dense_last else len(ks)
+
+
+def stage_of(stage: str, t: int, ks: Sequence[int], dense_last: bool = True) -> str:
+    """Profile stage of :data:`STAGES` that ``fit``'s stage ``stage`` at iteration ``t`` of
+    ``ks`` belongs to."""
+    start = first_dense(ks, dense_last)
     if stage == "encode":
-        dense = t == 0 or (dense_last and t + 1 == n_dims)
-        return "encode (dense)" if dense else "encode (samples)"
+        return "encode (dense)" if t == 0 or t >= start else "encode (samples)"
     if stage == "p2p":
-        dense = dense_last and t + 2 == n_dims
-        return "p2p (every vertex)" if dense else "p2p (samples)"
+        return "p2p (every vertex)" if t + 1 >= start else "p2p (samples)"
     return stage
 
 
@@ -86,8 +105,9 @@ def stage_work(
     *,
     fraction: float = 0.9,
     dense_last: bool = True,
+    select: bool = False,
 ) -> dict[str, tuple[float, float]]:
-    """Flops and bytes of each stage, summed over the schedule.
+    """Flops and bytes of each stage, summed over the iterations.
 
     Parameters
     ----------
@@ -96,10 +116,12 @@ def stage_work(
     edges : directed edges ``(i, j)`` refined at every dimension (after symmetrisation).
     given_edges : directed edges of the given maps (encoded from dense maps at the first
         dimension, and the ones whose dense output maps are computed).
-    ks : the dimension schedule, e.g. ``[20, 25, ..., 100]``.
+    ks : the dimension of every iteration, e.g. ``[20, 25, ..., 100, 100, 100, 100]``
+        (the schedule, then the final iterations at ``k_final``).
     cycles_per_k : 3-cycles whose cost is computed per dimension.
     fraction : share of latent functions kept (``m = floor(fraction k)``).
-    dense_last : the last dimension is encoded from dense maps of the dimension before.
+    dense_last : the iterations at ``k_final`` are encoded from dense maps of the one before.
+    select : ``latent_truncation="select"``: a second run of the iterations on the samples.
 
     Returns
     -------
@@ -114,50 +136,66 @@ def stage_work(
         work[stage][0] += flops
         work[stage][1] += nbytes
 
+    start = first_dense(ks, dense_last)
+    compare_at = min(max(start - 1, 0), len(ks) - 1)
     for t, k in enumerate(ks):
         m = max(1, int(np.floor(fraction * k)))
-        first, last = t == 0, t + 1 == len(ks)
-        if first or (last and dense_last):
-            enc = given_edges if first else edges
-            add(
-                "encode (dense)",
-                sum(2 * N[i] * k * k for i, _ in enc),
-                _F64 * sum(N[i] * k for i, _ in enc),
+        last = t + 1 == len(ks)
+        # The second reading of "select" repeats the iterations up to the comparison.
+        for stage_name in (None, "select") if select and t <= compare_at else (None,):
+
+            def put(stage: str, flops: float, nbytes: float, into=stage_name) -> None:
+                add(into or stage, flops, nbytes)
+
+            if t == 0 or t >= start:
+                enc = given_edges if t == 0 else edges
+                put(
+                    "encode (dense)",
+                    sum(2 * N[i] * k * k for i, _ in enc),
+                    _F64 * sum(N[i] * k for i, _ in enc),
+                )
+            else:
+                put(
+                    "encode (samples)",
+                    n * 4 * s * k * k + len(edges) * 2 * s * k * k,
+                    _F64 * len(edges) * s * k,
+                )
+            put("symmetrize", 0.0, _F64 * 3 * k * k * len(pairs))
+            put("voting", cycles_per_k * 4.0 * k**3, _F64 * cycles_per_k * 3 * k * k)
+            nk = n * k
+            put(
+                "cclb",
+                len(edges) * 2.0 * k**3
+                + 4.0 / 3.0 * nk**3
+                + 2.0 * nk * nk * m
+                + n * 4.0 * k * m * m
+                + 9.0 * m**3
+                + n * (8.0 * k * m * m + 20.0 * m**3),
+                _F64 * nk * nk,
             )
-        else:
-            add(
-                "encode (samples)",
-                n * 4 * s * k * k + len(edges) * 2 * s * k * k,
-                _F64 * len(edges) * s * k,
-            )
-        add("symmetrize", 0.0, _F64 * 3 * k * k * len(pairs))
-        add("voting", cycles_per_k * 4.0 * k**3, _F64 * cycles_per_k * 3 * k * k)
-        nk = n * k
-        add(
-            "cclb",
-            len(edges) * 2.0 * k**3
-            + 4.0 / 3.0 * nk**3
-            + 2.0 * nk * nk * m
-            + n * 4.0 * k * m * m
-            + 9.0 * m**3
-            + n * (8.0 * k * m * m + 20.0 * m**3),
-            _F64 * nk * nk,
-        )
-        if last:
-            continue
-        if t + 2 == len(ks) and dense_last:
-            add(
-                "p2p (every vertex)",
-                sum(2 * N[i] * k * m for i in range(n))
-                + sum(2 * N[i] * N[j] * m for i, j in pairs),
-                _F64 * sum((N[i] + N[j]) * m for i, j in pairs),
-            )
-        else:
-            add(
-                "p2p (samples)",
-                n * 2 * s * k * m + len(pairs) * 2 * s * s * m,
-                _F64 * len(pairs) * 2 * s * m,
-            )
+            if stage_name == "select" and t == compare_at:
+                # The comparison: both readings' maps between the samples.
+                for _ in range(2):
+                    put(
+                        "p2p (samples)",
+                        n * 2 * s * k * m + len(pairs) * 2 * s * s * m,
+                        _F64 * len(pairs) * 2 * s * m,
+                    )
+            elif last:
+                continue
+            elif t + 1 >= start and stage_name is None:
+                put(
+                    "p2p (every vertex)",
+                    sum(2 * N[i] * k * m for i in range(n))
+                    + sum(2 * N[i] * N[j] * m for i, j in pairs),
+                    _F64 * sum((N[i] + N[j]) * m for i, j in pairs),
+                )
+            else:
+                put(
+                    "p2p (samples)",
+                    n * 2 * s * k * m + len(pairs) * 2 * s * s * m,
+                    _F64 * len(pairs) * 2 * s * m,
+                )
     k = ks[-1]
     m = max(1, int(np.floor(fraction * k)))
     add(

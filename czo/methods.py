@@ -16,7 +16,7 @@ name                    estimator                                       ignores
 ``"czo-iso-literal"``   :class:`czo.sync.consistent.ConsistentZoomOut`,
                         ``iso=True, orthonormalize=False,``
                         ``latent_truncation="canonical",``
-                        ``dense_last=False``
+                        ``dense_last=False, final_iterations=0``
                         (Algorithm 1 as printed)
 ``"fn"``                :class:`czo.baselines.FunctionalMapNetwork`     ``k_init``,
                         (fixed ``k``, default 30)                       ``k_final``, ``step``,
@@ -133,6 +133,7 @@ METHODS: dict[str, MethodSpec] = {
             "orthonormalize": False,
             "latent_truncation": "canonical",
             "dense_last": False,
+            "final_iterations": 0,
         },
         description="Consistent ZoomOut-iso exactly as Algorithm 1 and Appendix D read "
         "literally (no orthonormalisation, first 0.9 k columns of the full CCLB)",

@@ -44,13 +44,33 @@ def test_stage_floors_take_the_slower_of_arithmetic_and_memory():
 
 
 def test_stage_of_splits_encode_and_p2p_by_where_they_run():
-    # 17 dimensions (20 -> 100 step 5): dense encodes at the first and the last, the dense
-    # nearest neighbours at the one before the last.
-    names = [profile_czo.stage_of(s, t, 17) for s in ("encode", "p2p") for t in (0, 1, 15, 16)]
-    assert names == ["encode (dense)", "encode (samples)", "encode (samples)", "encode (dense)"] + [
-        "p2p (samples)",
-        "p2p (samples)",
-        "p2p (every vertex)",
-        "p2p (samples)",
-    ]
-    assert profile_czo.stage_of("cclb", 3, 17) == "cclb"
+    # 17 dimensions (20 -> 100 step 5) and 3 final iterations: dense encodes at the first and
+    # at every k = 100, the dense nearest neighbours before each of those.
+    ks = list(range(20, 101, 5)) + [100] * 3
+    assert profile_czo.first_dense(ks) == 16 and profile_czo.first_dense(ks, False) == 20
+    names = [profile_czo.stage_of(s, t, ks) for s in ("encode", "p2p") for t in (0, 1, 15, 16, 19)]
+    assert (
+        names
+        == ["encode (dense)", "encode (samples)", "encode (samples)"]
+        + ["encode (dense)"] * 2
+        + ["p2p (samples)", "p2p (samples)"]
+        + ["p2p (every vertex)"] * 3
+    )
+    assert profile_czo.stage_of("cclb", 3, ks) == "cclb"
+    assert profile_czo.stage_of("encode", 16, ks, dense_last=False) == "encode (samples)"
+
+
+def test_stage_work_of_select_repeats_the_sample_iterations_once():
+    # k 10 -> 20 -> 20 (one final iteration): the comparison after k = 10, whose second
+    # reading repeats its encoding, voting and latent step, plus both readings' sample maps.
+    args = ([10, 20], 5, [(0, 1), (1, 0)], [(0, 1)], [10, 20, 20], 0)
+    plain = profile_czo.stage_work(*args)
+    both = profile_czo.stage_work(*args, select=True)
+    assert plain["select"] == (0.0, 0.0)
+    for stage in set(profile_czo.STAGES) - {"select"}:
+        assert both[stage] == plain[stage]
+    k, m, s = 10, 9, 5.0
+    sample_maps = 2 * (2 * 2 * s * k * m + 2 * s * s * m)
+    cclb = 2 * 2.0 * k**3 + 4 / 3 * 20**3 + 2.0 * 400 * m + 2 * 4.0 * k * m * m + 9.0 * m**3
+    cclb += 2 * (8.0 * k * m * m + 20.0 * m**3)
+    assert both["select"][0] == pytest.approx(2 * 10 * 100 + cclb + sample_maps)

@@ -127,7 +127,9 @@ def test_cclb_constraints_and_history(refined):
     stacked = np.vstack(plain.cclb)
     np.testing.assert_allclose(stacked.T @ stacked, N_SHAPES * np.eye(m), atol=1e-8)
     assert max(np.abs(Y.T @ Y - np.eye(m)).max() for Y in plain.cclb) > 1e-3
-    assert [r.k for r in res.history] == list(range(10, 51, 5))
+    final = [50] * res.params["final_iterations"]
+    assert res.params["final_iterations"] == 3
+    assert [r.k for r in res.history] == list(range(10, 51, 5)) + final
     assert set(res.history[-1].seconds) >= {"encode", "voting", "cclb"}
     assert all(0 < w <= 1 for w in res.history[-1].weights.values())
 
@@ -203,8 +205,10 @@ def latent_gap_between_two_sample_sets(collection, maps, **params) -> float:
 def test_the_first_iteration_does_not_depend_on_the_samples(collection, refined):
     # One dimension: the given dense maps are encoded on every vertex, so two sample sets
     # give the same latent bases (a sample-dependent start flipped TOSCA_r centaur3 for
-    # some seeds).
-    gap = latent_gap_between_two_sample_sets(collection, refined[0], k_init=20, k_final=20)
+    # some seeds).  One reading: "select" chooses by the maps between the samples.
+    gap = latent_gap_between_two_sample_sets(
+        collection, refined[0], k_init=20, k_final=20, latent_truncation="hybrid"
+    )
     assert gap < 1e-10
 
 
@@ -212,7 +216,13 @@ def test_the_first_iteration_does_not_depend_on_the_samples(collection, refined)
 def test_dense_last_encodes_the_last_dimension_from_dense_maps(collection, refined, dense_last):
     # Two dimensions: with dense_last no step sees the samples, so two sample sets agree.
     gap = latent_gap_between_two_sample_sets(
-        collection, refined[0], k_init=20, k_final=25, step=5, dense_last=dense_last
+        collection,
+        refined[0],
+        k_init=20,
+        k_final=25,
+        step=5,
+        dense_last=dense_last,
+        latent_truncation="hybrid",
     )
     assert (gap < 1e-10) == dense_last
 
@@ -222,15 +232,32 @@ def test_hybrid_truncation_is_canonical_then_consistent_at_the_last_two(
 ):
     _, shapes = collection
     net = MapNetwork.from_shapes(shapes, refined[0])
-    # Two dimensions: both are among the last two, so hybrid is the consistent reading.
-    two = dict(k_init=20, k_final=25, step=5)
+    # Two iterations: both are among the last two, so hybrid is the consistent reading.
+    two = dict(k_init=20, k_final=25, step=5, final_iterations=0)
     a, b = (
         ConsistentZoomOut(latent_truncation=t, **two).fit(shapes, net)
         for t in ("hybrid", "consistent")
     )
     for Ya, Yb in zip(a.cclb, b.cclb, strict=True):
         np.testing.assert_array_equal(Ya, Yb)
-    # Longer: the truncation of each dimension.
+    # Longer: the truncation of each iteration (the last two are the final iteration's).
+    seen = spy_truncations(monkeypatch)
+    for truncation, expected in (
+        ("hybrid", [False, False, False, True, True]),
+        ("canonical", [False] * 5),
+        ("consistent", [True] * 5),
+    ):
+        seen.clear()
+        ConsistentZoomOut(
+            latent_truncation=truncation, k_init=20, k_final=35, step=5, final_iterations=1
+        ).fit(shapes, net)
+        assert seen == list(zip((20, 25, 30, 35, 35), expected, strict=True))
+    with pytest.raises(ValueError, match="latent_truncation"):
+        ConsistentZoomOut(latent_truncation="first")
+
+
+def spy_truncations(monkeypatch) -> list[tuple[int, bool]]:
+    """Record ``(k, consistent)`` of every latent basis computed from now on."""
     seen = []
     inner = ConsistentZoomOut._latent_bases
 
@@ -239,18 +266,60 @@ def test_hybrid_truncation_is_canonical_then_consistent_at_the_last_two(
         return inner(self, fmaps, weights, shapes, k, start, consistent)
 
     monkeypatch.setattr(ConsistentZoomOut, "_latent_bases", spy)
-    for truncation, expected in (
-        ("hybrid", [False, False, True, True]),
-        ("canonical", [False] * 4),
-        ("consistent", [True] * 4),
-    ):
-        seen.clear()
-        ConsistentZoomOut(latent_truncation=truncation, k_init=20, k_final=35, step=5).fit(
-            shapes, net
-        )
-        assert seen == list(zip((20, 25, 30, 35), expected, strict=True))
-    with pytest.raises(ValueError, match="latent_truncation"):
-        ConsistentZoomOut(latent_truncation="first")
+    return seen
+
+
+def test_select_runs_both_readings_on_the_samples_and_keeps_the_more_bijective(
+    collection, refined, monkeypatch
+):
+    _, shapes = collection
+    net = MapNetwork.from_shapes(shapes, refined[0])
+    schedule = dict(k_init=20, k_final=35, step=5, final_iterations=2)
+    alone = {
+        t: ConsistentZoomOut(latent_truncation=t, **schedule).fit(shapes, net)
+        for t in ("hybrid", "consistent")
+    }
+    seen = spy_truncations(monkeypatch)
+    res = ConsistentZoomOut(**schedule).fit(shapes, net)
+    chosen = res.params["selected_truncation"]
+    scores = res.params["selection_bijectivity"]
+    assert res.params["latent_truncation"] == "select"
+    assert set(scores) == {"hybrid", "consistent"} and scores[chosen] == min(scores.values())
+    assert all(0 <= v < 0.1 for v in scores.values())
+    # Both readings side by side on the samples (20, 25, 30), the chosen one alone from the
+    # first iteration encoded on every vertex (35, then twice more).
+    both = [(k, c) for k in (20, 25, 30) for c in (False, True)]
+    rest = alone[chosen]
+    tail = [(35, chosen == "consistent"), (35, True), (35, True)]
+    assert seen == both + tail
+    # The chosen run is the one of its reading alone, to the last bit.
+    for Ya, Yb in zip(res.cclb, rest.cclb, strict=True):
+        np.testing.assert_array_equal(Ya, Yb)
+    assert [r.k for r in res.history] == [r.k for r in rest.history]
+    assert "select" in res.history[2].seconds
+
+
+def test_sample_bijectivity_is_the_mean_return_distance_both_ways():
+    from czo.sync.consistent import _sample_bijectivity
+
+    emb_a, emb_b = np.array([[0.0], [1.0]]), np.array([[0.0], [0.1]])
+    points_a = np.array([[0.0, 0, 0], [1, 0, 0]])
+    points_b = np.array([[0.0, 0, 0], [0, 2, 0]])
+    # a -> b is the identity, b -> a sends both to a_0: a_1 returns at a_0 (distance 1),
+    # b_1 comes back at b_0 (distance 2).
+    assert _sample_bijectivity(emb_a, emb_b, points_a, points_b) == pytest.approx((0.5 + 1) / 2)
+    assert _sample_bijectivity(emb_a, emb_a, points_a, points_a) == 0
+
+
+def test_final_iterations_repeat_the_last_dimension_and_are_validated(collection, refined):
+    _, shapes = collection
+    net = MapNetwork.from_shapes(shapes, refined[0])
+    res = ConsistentZoomOut(k_init=20, k_final=30, step=5, final_iterations=2).fit(shapes, net)
+    assert [r.k for r in res.history] == [20, 25, 30, 30, 30]
+    assert res.params["final_iterations"] == 2
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="final_iterations"):
+            ConsistentZoomOut(final_iterations=bad)
 
 
 def test_symmetrize_keeps_the_map_closer_to_identity():

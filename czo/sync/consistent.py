@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Executor
+from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
 
@@ -71,8 +72,11 @@ from czo.timing import Stopwatch
 SYMMETRIZE_BY = ("orthogonality", "identity")
 """Rules of :func:`symmetrize` for the map a pair keeps."""
 
-LATENT_TRUNCATIONS = ("hybrid", "consistent", "canonical")
+LATENT_TRUNCATIONS = ("select", "hybrid", "consistent", "canonical")
 """Readings of Appendix D's ``floor(0.9 k)`` latent functions (``ConsistentZoomOut``)."""
+
+_SELECT_BETWEEN = ("hybrid", "consistent")
+"""The truncations ``latent_truncation="select"`` runs side by side."""
 
 CONSISTENT_LAST = 2
 """With ``latent_truncation="hybrid"``, the last dimensions truncated by consistency.
@@ -99,13 +103,22 @@ class ConsistentZoomOut:
         ``floor(0.9 k)`` canonical consistent latent basis"): ``"consistent"``: the CCLB of
         the most consistent latent directions (smallest eigenvalues of ``W``);
         ``"canonical"``: the first columns of the CCLB of all ``k`` (lowest limit-shape
-        frequency); ``"hybrid"`` (default): canonical while the dimension grows, consistent
-        at the last :data:`CONSISTENT_LAST` dimensions of the schedule, which give the output
-        maps.  Measured (docs/benchmarks.md): FAUST_r 21.1 / 18.9 / 18.8 (consistent /
-        canonical / hybrid), TOSCA_r 27.2 / 28.4 / 27.9.
-    dense_last : encode the last dimension from dense maps (Eq. 5 on every vertex at the
-        previous dimension) instead of sample maps, as pyFM 1.3.1 does; costs one dense
-        nearest-neighbour search per pair of shapes with an edge.
+        frequency); ``"hybrid"``: canonical while the dimension grows, consistent at the
+        last :data:`CONSISTENT_LAST` iterations, which give the output maps; ``"select"``
+        (default): ``"hybrid"`` and ``"consistent"`` side by side on the samples, then the
+        one whose maps between the samples are the more bijective (no ground truth needed)
+        goes on to the iterations on every vertex, the other is dropped (recorded in the
+        result's ``params["selected_truncation"]`` and ``params["selection_bijectivity"]``).
+        Neither reading wins everywhere (docs/benchmarks.md): hybrid on FAUST_r and
+        camel_gallop, consistent on TOSCA_r's animals, and the more bijective one was the
+        more accurate on each.  Costs a second refinement on the samples.
+    dense_last : encode the iterations at ``k_final`` from dense maps (Eq. 5 on every vertex
+        at the previous iteration) instead of sample maps, as pyFM 1.3.1 does for the last;
+        costs one dense nearest-neighbour search per pair of shapes with an edge and
+        iteration.
+    final_iterations : iterations at ``k_final`` after the schedule (each from the maps of
+        the one before, on every vertex with ``dense_last``): the fixed point of the last
+        dimension that the schedule stops short of.  Measured (docs/benchmarks.md).
     orthonormalize : replace each ``Y_i`` by its polar factor (``Y_i^T Y_i = I``, as in
         the proof of Theorem 5.1) before the nearest-neighbour step.  ``None`` (default):
         on for CZO-iso, off for CZO.  ``False`` with ``iso=True`` is Algorithm 1 as printed.
@@ -139,8 +152,9 @@ class ConsistentZoomOut:
         iso: bool = True,
         symmetrize_by: str = "identity",
         latent_fraction: float = 0.9,
-        latent_truncation: str = "hybrid",
+        latent_truncation: str = "select",
         dense_last: bool = True,
+        final_iterations: int = 3,
         orthonormalize: bool | None = None,
         weighting: str = "voting",
         max_cycles_per_edge: int | None = 50,
@@ -158,6 +172,12 @@ class ConsistentZoomOut:
                 f"latent_truncation must be one of {', '.join(map(repr, LATENT_TRUNCATIONS))}, "
                 f"got {latent_truncation!r}"
             )
+        if (
+            isinstance(final_iterations, bool)
+            or not isinstance(final_iterations, int | np.integer)
+            or final_iterations < 0
+        ):
+            raise ValueError(f"final_iterations must be an integer >= 0, got {final_iterations!r}")
         if symmetrize_by not in SYMMETRIZE_BY:
             raise ValueError(
                 f"symmetrize_by must be one of {', '.join(map(repr, SYMMETRIZE_BY))}, "
@@ -171,6 +191,7 @@ class ConsistentZoomOut:
         self.latent_fraction = latent_fraction
         self.latent_truncation = latent_truncation
         self.dense_last = bool(dense_last)
+        self.final_iterations = int(final_iterations)
         self.orthonormalize = iso if orthonormalize is None else bool(orthonormalize)
         self.weighting = weighting
         self.max_cycles_per_edge = max_cycles_per_edge
@@ -190,6 +211,7 @@ class ConsistentZoomOut:
             "latent_fraction": self.latent_fraction,
             "latent_truncation": self.latent_truncation,
             "dense_last": self.dense_last,
+            "final_iterations": self.final_iterations,
             "orthonormalize": self.orthonormalize,
             "weighting": self.weighting,
             "max_cycles_per_edge": self.max_cycles_per_edge,
@@ -210,6 +232,12 @@ class ConsistentZoomOut:
         with runner_for(self.executor) as run:
             return self._iterate(shapes, network, run)
 
+    @property
+    def iterations(self) -> list[int]:
+        """Dimension of every iteration: the schedule, then :attr:`final_iterations` more at
+        ``k_final``."""
+        return self.ks + [self.ks[-1]] * self.final_iterations
+
     def _iterate(self, shapes: Sequence[Shape], network: MapNetwork, run: Runner) -> CZOResult:
         """Algorithm 1.  Per-shape and per-edge work runs in ``run``, where each shape's
         basis is put once; only functional maps come back and latent bases go out."""
@@ -220,102 +248,165 @@ class ConsistentZoomOut:
         data = run.put([SampledBasis.of(s, self.k_final) for s in shapes])
         # The samples' basis rows and least-squares factor, once per shape for every k.
         factors = [run.submit(sample_factor, d) for d in data]
-        # The maps to encode: the given dense maps first, then the maps of each pair by
-        # Eq. (5) of the previous dimension (handles, where they were computed), on the
-        # samples, or with dense_last before the last dimension on every vertex.
-        nn: dict[tuple[int, int], Any] = {}
-        on_vertices = True
-        history: list[IterationRecord] = []
-        ks = self.progress(self.ks) if self.progress is not None else self.ks
-        Ys: list[np.ndarray] = []
-        latent: LatentEigenvectors | None = None
-        cycles: tuple[list[tuple[int, int]], np.ndarray] | None = None
+        ks = self.iterations
+        # Iterations from this one on are encoded from maps on every vertex (dense_last).
+        first_dense = len(self.ks) - 1 if self.dense_last else len(ks)
+        chosen = _SELECT_BETWEEN if self.latent_truncation == "select" else None
+        runs = [_Run(t) for t in (chosen or (self.latent_truncation,))]
+        # Both runs of "select" compare before the searches on every vertex, their main cost.
+        compare_at = min(max(first_dense - 1, 0), len(ks) - 1)
+        selection: dict[str, float] = {}
+        cycles: dict[tuple, np.ndarray] = {}
+        steps = iter(self.progress(self.ks)) if self.progress is not None else None
         for t, k in enumerate(ks):
-            watch = Stopwatch()
-            # Eq. (1): C_ji from T_ij, stored under the functional direction (j, i).  On every
-            # vertex with the mass-weighted pseudo-inverse: a start that depended on the
-            # farthest-point samples made some collections converge to a partly flipped
-            # shape for some sample seeds (docs/benchmarks.md).
-            # Every vertex: each edge task forms its source's pseudo-inverse (k x n_i)
-            # itself: held for all shapes at once it was the largest array of the run.
-            if on_vertices:
-                sources = data
-            else:
-                sources = [run.submit(factor_pinv, f, k) for f in factors]
-            if t == 0:
-                keys = network.edges
-                tasks = [
-                    run.submit(_encode_given, sources[i], data[j], network.maps[(i, j)], k)
-                    for i, j in keys
-                ]
-            else:
-                keys = edges
-                tasks = [
-                    run.submit(
-                        _encode_from_pair,
-                        sources[i],
-                        data[j] if on_vertices else factors[j],
-                        nn[(min(i, j), max(i, j))],
-                        int(i > j),
-                        k,
-                    )
-                    for i, j in keys
-                ]
-            fmaps = {(j, i): C for (i, j), C in zip(keys, run.gather(tasks), strict=True)}
-            del sources, tasks
-            watch.lap("encode")
-            if self.iso:
-                fmaps = symmetrize(fmaps, self.symmetrize_by)
-            watch.lap("symmetrize")
-            if self.weighting == "voting":
-                # The same functional edges at every dimension: their 3-cycles once.
-                if cycles is None or cycles[0] != sorted(fmaps):
-                    cycles = (sorted(fmaps), self._cycles(sorted(fmaps)))
-                weights = voting_weights(
-                    fmaps,
-                    max_cycles_per_edge=self.max_cycles_per_edge,
-                    seed=self.seed,
-                    cycles=cycles[1],
-                )
-            else:
-                weights = dict.fromkeys(fmaps, 1.0)
-            watch.lap("voting")
-            consistent = self.latent_truncation == "consistent" or (
-                self.latent_truncation == "hybrid" and t + CONSISTENT_LAST >= len(self.ks)
-            )
-            Ys, latent = self._latent_bases(fmaps, weights, shapes, k, latent, consistent)
-            del fmaps
-            if self.orthonormalize:
-                Ys = [orthonormalize_columns(Y) for Y in Ys]
-            watch.lap("cclb")
-            if t + 1 < len(self.ks):
-                on_vertices = self.dense_last and t + 2 == len(self.ks)
-                if on_vertices:
-                    full = partial(embed, dense=True)
-                    emb = [run.submit(full, d, Y) for d, Y in zip(data, Ys, strict=True)]
-                else:
+            if steps is not None and t < len(self.ks):
+                next(steps)
+            for r in runs:
+                self._refine(r, t, k, shapes, network, edges, data, factors, cycles, run)
+            if len(runs) > 1 and t == compare_at:
+                watch = Stopwatch()
+                points = [s.mesh.vertices[s.samples] / np.sqrt(s.mesh.area) for s in shapes]
+                for r in runs:
                     emb = [
-                        run.submit(embed_samples, f, Y) for f, Y in zip(factors, Ys, strict=True)
+                        run.submit(embed_samples, f, Y) for f, Y in zip(factors, r.Ys, strict=True)
                     ]
-                # float32 on every vertex, float64 on the samples (measured: docs/benchmarks.md).
-                dtype = np.float32 if on_vertices else np.float64
-                nn = {(i, j): run.submit(_pair_maps, emb[i], emb[j], dtype) for i, j in pairs}
-                # Wait, so that the stage is timed; the maps stay where they were computed.
-                run.wait(list(nn.values()))
-                del emb
-                watch.lap("p2p")
-            # Weights are computed on the functional edges (j, i); recorded point-wise.
-            pointwise = {(i, j): w for (j, i), w in weights.items()}
-            history.append(IterationRecord(k, pointwise, watch.seconds))
+                    defects = [
+                        run.submit(_sample_bijectivity, emb[a], emb[b], points[a], points[b])
+                        for a, b in pairs
+                    ]
+                    selection[r.truncation] = float(np.mean(run.gather(defects)))
+                best = min(runs, key=lambda r: selection[r.truncation])
+                # The discarded run's time stays in the history, under "select".
+                spent = sum(
+                    sum(rec.values())
+                    for r in runs
+                    if r is not best
+                    for rec in [h.seconds for h in r.history] + [r.watch.seconds]
+                )
+                best.watch.seconds["select"] = spent + watch.lap("select")
+                runs = [best]
+            if t + 1 < len(ks):
+                for r in runs:
+                    self._next_maps(r, t + 1 >= first_dense, data, factors, pairs, run)
+            for r in runs:
+                r.history.append(IterationRecord(k, r.weights, r.watch.seconds))
+        if steps is not None:
+            next(steps, None)
+        (r,) = runs
         full = partial(embed, dense=True)
-        dense = [run.submit(full, d, Y) for d, Y in zip(data, Ys, strict=True)]
+        dense = [run.submit(full, d, Y) for d, Y in zip(data, r.Ys, strict=True)]
+        params = self.get_params()
+        if selection:
+            params["selected_truncation"] = r.truncation
+            params["selection_bijectivity"] = selection
         return CZOResult(
             names=[s.name for s in shapes],
             embeddings=run.gather(dense),
-            cclb=Ys,
-            history=history,
-            params=self.get_params(),
+            cclb=r.Ys,
+            history=r.history,
+            params=params,
         )
+
+    def _refine(
+        self,
+        r: _Run,
+        t: int,
+        k: int,
+        shapes: Sequence[Shape],
+        network: MapNetwork,
+        edges: list[tuple[int, int]],
+        data: list,
+        factors: list,
+        cycles: dict[tuple, np.ndarray],
+        run: Runner,
+    ) -> None:
+        """Steps 0-3 of iteration ``t`` at dimension ``k`` of run ``r``: encode its maps,
+        symmetrize, weigh, and its latent bases ``r.Ys``."""
+        r.watch = watch = Stopwatch()
+        # Eq. (1): C_ji from T_ij, stored under the functional direction (j, i).  On every
+        # vertex with the mass-weighted pseudo-inverse: a start that depended on the
+        # farthest-point samples made some collections converge to a partly flipped
+        # shape for some sample seeds (docs/benchmarks.md).
+        # Every vertex: each edge task forms its source's pseudo-inverse (k x n_i)
+        # itself: held for all shapes at once it was the largest array of the run.
+        if r.on_vertices:
+            sources = data
+        else:
+            sources = [run.submit(factor_pinv, f, k) for f in factors]
+        if t == 0:
+            keys = network.edges
+            tasks = [
+                run.submit(_encode_given, sources[i], data[j], network.maps[(i, j)], k)
+                for i, j in keys
+            ]
+        else:
+            keys = edges
+            tasks = [
+                run.submit(
+                    _encode_from_pair,
+                    sources[i],
+                    data[j] if r.on_vertices else factors[j],
+                    r.nn[(min(i, j), max(i, j))],
+                    int(i > j),
+                    k,
+                )
+                for i, j in keys
+            ]
+        fmaps = {(j, i): C for (i, j), C in zip(keys, run.gather(tasks), strict=True)}
+        del sources, tasks
+        watch.lap("encode")
+        if self.iso:
+            fmaps = symmetrize(fmaps, self.symmetrize_by)
+        watch.lap("symmetrize")
+        if self.weighting == "voting":
+            # The same functional edges at every dimension: their 3-cycles once.
+            key = tuple(sorted(fmaps))
+            if key not in cycles:
+                cycles[key] = self._cycles(list(key))
+            weights = voting_weights(
+                fmaps,
+                max_cycles_per_edge=self.max_cycles_per_edge,
+                seed=self.seed,
+                cycles=cycles[key],
+            )
+        else:
+            weights = dict.fromkeys(fmaps, 1.0)
+        watch.lap("voting")
+        consistent = r.truncation == "consistent" or (
+            r.truncation == "hybrid" and t + CONSISTENT_LAST >= len(self.iterations)
+        )
+        r.Ys, r.latent = self._latent_bases(fmaps, weights, shapes, k, r.latent, consistent)
+        del fmaps
+        if self.orthonormalize:
+            r.Ys = [orthonormalize_columns(Y) for Y in r.Ys]
+        watch.lap("cclb")
+        # Weights are computed on the functional edges (j, i); recorded point-wise.
+        r.weights = {(i, j): w for (j, i), w in weights.items()}
+
+    def _next_maps(
+        self,
+        r: _Run,
+        on_vertices: bool,
+        data: list,
+        factors: list,
+        pairs: list[tuple[int, int]],
+        run: Runner,
+    ) -> None:
+        """Step 4 of run ``r``: the maps of each pair by Eq. (5), on the samples or on every
+        vertex, for the next iteration's encoding."""
+        r.on_vertices = on_vertices
+        r.watch.restart()
+        if on_vertices:
+            full = partial(embed, dense=True)
+            emb = [run.submit(full, d, Y) for d, Y in zip(data, r.Ys, strict=True)]
+        else:
+            emb = [run.submit(embed_samples, f, Y) for f, Y in zip(factors, r.Ys, strict=True)]
+        # float32 on every vertex, float64 on the samples (measured: docs/benchmarks.md).
+        dtype = np.float32 if on_vertices else np.float64
+        r.nn = {(i, j): run.submit(_pair_maps, emb[i], emb[j], dtype) for i, j in pairs}
+        # Wait, so that the stage is timed; the maps stay where they were computed.
+        run.wait(list(r.nn.values()))
+        r.watch.lap("p2p")
 
     def _cycles(self, edges: list[tuple[int, int]]) -> np.ndarray:
         """The 3-cycles that voting weighs the functional ``edges`` by (:func:`three_cycles`)."""
@@ -347,6 +438,45 @@ class ConsistentZoomOut:
         )
         Ys = canonicalize(latent.bases(), [s.basis.evals[:k] for s in shapes])
         return (Ys if consistent else [Y[:, :m] for Y in Ys]), latent
+
+
+@dataclass(eq=False)
+class _Run:
+    """Where one refinement of the network stands (``latent_truncation="select"`` keeps two).
+
+    Attributes
+    ----------
+    truncation : its latent truncation (:data:`LATENT_TRUNCATIONS`, not ``"select"``).
+    nn : ``{(a, b): handle}`` of the maps of each pair ``a < b`` for the next encoding.
+    on_vertices : whether those maps (or the given ones, at first) are on every vertex.
+    Ys : per shape ``(k, m)`` latent basis of the last iteration.
+    latent : its eigenvectors, the warm start of the next.
+    weights : ``{(i, j): omega}`` of the last iteration, by point-wise edge.
+    watch : stage times of the current iteration.
+    history : one :class:`IterationRecord` per finished iteration.
+    """
+
+    truncation: str
+    nn: dict[tuple[int, int], Any] = field(default_factory=dict)
+    on_vertices: bool = True
+    Ys: list[np.ndarray] = field(default_factory=list)
+    latent: LatentEigenvectors | None = None
+    weights: dict[tuple[int, int], float] = field(default_factory=dict)
+    watch: Stopwatch = field(default_factory=Stopwatch)
+    history: list[IterationRecord] = field(default_factory=list)
+
+
+def _sample_bijectivity(
+    emb_a: np.ndarray, emb_b: np.ndarray, points_a: np.ndarray, points_b: np.ndarray
+) -> float:
+    """Mean bijectivity defect of Eq. (5) between the samples of a pair, both ways:
+    ``||x - T_ba(T_ab(x))||`` over the samples ``x`` of each shape, with ``points`` the
+    samples' positions ``(n_samples, 3)`` scaled to unit area and ``emb`` their embeddings
+    ``(n_samples, m)``.  Needs no ground truth (``latent_truncation="select"``)."""
+    ab, ba = mutual_nearest_neighbors(emb_a, emb_b)
+    there = np.linalg.norm(points_a - points_a[ba[ab]], axis=1).mean()
+    back = np.linalg.norm(points_b - points_b[ab[ba]], axis=1).mean()
+    return float(there + back) / 2
 
 
 def _pair_maps(emb_a: np.ndarray, emb_b: np.ndarray, dtype: type) -> tuple[np.ndarray, np.ndarray]:
