@@ -4,7 +4,9 @@ On the same inputs, back to back, each tool in its own process:
 
 * ``camel_gallop`` (10 shapes, the 30 given maps), TOSCA_r ``horse`` and ``centaur``
   (``WKSini_direct`` initial maps): czo's CZO-iso (:class:`czo.sync.consistent.ConsistentZoomOut`)
-  against pyFM's ``FMN`` isometric (``bench/peers_pyfm.py network``);
+  against pyFM's ``FMN`` isometric (``bench/peers_pyfm.py network``), czo both with its
+  defaults and with :data:`FAST_PARAMS` (the accuracy-for-speed trade of its defaults,
+  side by side);
 * ``camel_gallop`` pairwise ZoomOut on every given edge: czo's
   :class:`czo.baselines.ZoomOutNetwork` against pyFM's ``mesh_zoomout_refine_p2p``.
 
@@ -60,6 +62,8 @@ from profile_czo import (  # noqa: E402
 )
 
 K_INIT, K_FINAL, STEP, N_SAMPLES = 20, 100, 5, 1000
+FAST_PARAMS = {"latent_truncation": "hybrid", "final_iterations": 0}
+"""czo's "fast" row: the session-3 defaults (no second reading, no final iterations)."""
 MAX_GT_POINTS, N_CYCLES, SEED = 1000, 30, 0
 # A pyFM run slower than this many times its fastest thread setting so far is stopped.
 SLOW_FACTOR = 3.0
@@ -166,7 +170,8 @@ def czo_worker(mode: str, inputs: str, out: str) -> None:
             maps=np.concatenate(maps),
         )
         return
-    res = ConsistentZoomOut(iso=True, seed=SEED, **sched).fit(shapes, network)
+    fast = FAST_PARAMS if mode == "network-fast" else {}
+    res = ConsistentZoomOut(iso=True, seed=SEED, **sched, **fast).fit(shapes, network)
     fit_wall = time.perf_counter() - t0
     by_edge = res.edge_maps(edges)  # both directions of a pair from one score matrix
     maps = [by_edge[e] for e in edges]
@@ -291,13 +296,18 @@ def compare(label, folder, init, coll, args, workdir: Path) -> dict:
     }
     say(f"{label}: czo CZO-iso")
     czo_raw, load = _run_tool("czo", "network", inputs, workdir / f"{tag}_czo.npz")
-    entry["czo"] = _timed(czo_raw, load) | {
-        "fit_wall_s": float(czo_raw["fit_wall_s"]),
-        "dense_maps_s": float(czo_raw["dense_maps_s"]),
-    }
+    say(f"{label}: czo CZO-iso, fast settings")
+    fast_raw, fast_load = _run_tool("czo", "network-fast", inputs, workdir / f"{tag}_czo_fast.npz")
+    for tool, raw, before in (("czo", czo_raw, load), ("czo_fast", fast_raw, fast_load)):
+        entry[tool] = _timed(raw, before) | {
+            "fit_wall_s": float(raw["fit_wall_s"]),
+            "dense_maps_s": float(raw["dense_maps_s"]),
+            "selected_truncation": str(raw["selected_truncation"]) or None,
+        }
     entry["pyfm"], pyfm_raw = _pyfm_runs(label, "network", inputs, workdir, tag, args)
     results = {
         "czo": _embedding_result(czo_raw, desc["names"], "czo"),
+        "czo_fast": _embedding_result(fast_raw, desc["names"], "czo_fast"),
         "pyfm": _embedding_result(pyfm_raw, desc["names"], "pyfm"),
     }
     own = _maps_by_edge(pyfm_raw["maps"], desc["edges"], desc["n_vertices"])
@@ -306,10 +316,12 @@ def compare(label, folder, init, coll, args, workdir: Path) -> dict:
     entry["pyfm"]["refine_wall_s"] = float(pyfm_raw["refine_wall_s"])
     say(f"{label}: evaluating")
     metrics = _measure(results, desc, args.data, folder)
-    for tool in ("czo", "pyfm"):
+    for tool in ("czo", "czo_fast", "pyfm"):
         entry[tool] |= metrics[tool]
     entry["ratio_wall"] = entry["pyfm"]["wall_s"] / entry["czo"]["wall_s"]
     entry["ratio_cpu"] = entry["pyfm"]["cpu_s"] / entry["czo"]["cpu_s"]
+    entry["ratio_wall_fast"] = entry["pyfm"]["wall_s"] / entry["czo_fast"]["wall_s"]
+    entry["ratio_cpu_fast"] = entry["pyfm"]["cpu_s"] / entry["czo_fast"]["cpu_s"]
     entry["_czo_raw"] = czo_raw
     entry["_desc"] = desc
     if label == "camel_gallop":
@@ -401,7 +413,12 @@ def profile(entry: dict, bandwidth: float) -> dict:
         "floor_s": None,
         "x_floor": None,
     }
-    return {"n_cycles_per_k": n_cyc, "stages": rows, "total_s": float(raw["wall_s"])}
+    return {
+        "n_cycles_per_k": n_cyc,
+        "n_iterations": len(ks),
+        "stages": rows,
+        "total_s": float(raw["wall_s"]),
+    }
 
 
 def _fmt(v, digits=1):
@@ -423,9 +440,12 @@ def write_markdown(report: dict, path: Path) -> None:
         "|---|---|---|---|---|---|---|",
     ]
     for label, e in report["datasets"].items():
-        for tool in ("czo", "pyfm"):
+        for tool in ("czo", "czo_fast", "pyfm"):
             t = e[tool]
-            name = tool if tool == "czo" else f"pyFM FMN ({t['best_threads']} thr.)"
+            name = {
+                "czo": f"czo (defaults; chose {t.get('selected_truncation')})",
+                "czo_fast": "czo fast (hybrid, no final iterations)",
+            }.get(tool, f"pyFM FMN ({t.get('best_threads')} thr.)")
             lines.append(
                 f"| {label} | {name} | {t['wall_s']:.2f} | {t['cpu_s']:.2f} | "
                 f"{_fmt(t['error'])} | {_fmt(t['bijectivity'])} | {_fmt(t['cycle'])} |"
@@ -433,6 +453,10 @@ def write_markdown(report: dict, path: Path) -> None:
         lines.append(
             f"| {label} | **pyFM / czo** | **{e['ratio_wall']:.2f}x** | "
             f"**{e['ratio_cpu']:.2f}x** | | | |"
+        )
+        lines.append(
+            f"| {label} | **pyFM / czo fast** | **{e['ratio_wall_fast']:.2f}x** | "
+            f"**{e['ratio_cpu_fast']:.2f}x** | | | |"
         )
     zo = report["datasets"]["camel_gallop"].get("zoomout")
     if zo is not None:
@@ -469,7 +493,8 @@ def write_markdown(report: dict, path: Path) -> None:
     for label, p in report["profile"].items():
         lines += [
             "",
-            f"czo CZO-iso stages on {label} (summed over the 17 dimensions; floor = max(flops /"
+            f"czo CZO-iso stages on {label} (summed over the {p['n_iterations']} iterations; "
+            "floor = max(flops /"
             f" {PEAK_FLOPS / 1e9:.0f} GFLOP/s, bytes / {m['bandwidth_gbs']:.1f} GB/s); "
             f"{p['n_cycles_per_k']} 3-cycles per dimension):",
             "",

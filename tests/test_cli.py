@@ -92,6 +92,8 @@ def test_sync_improves_the_maps(coll, data, synced):
     assert "method: auto -> czo-iso" in proc.stdout
     assert "chosen by spectral dispersion" in proc.stdout and "near-isometric" in proc.stdout
     assert meta.info["method"] == "auto" and meta.info["method_choice"]["method"] == "czo-iso"
+    chosen = result.params["selected_truncation"]
+    assert f"latent truncation: {chosen}, the more bijective" in proc.stdout
     maps = data[1]
     before = np.mean([mean_error(coll, i, j, p) for (i, j), p in maps.items()])
     after = np.mean([mean_error(coll, i, j, result.p2p(i, j)) for i, j in maps])

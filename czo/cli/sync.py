@@ -203,6 +203,15 @@ def _sync(
     print(f"method: {chosen}, k {k0}:{k1}:{st}, {args.samples} samples, {args.laplacian}")
     if choice:
         print(f"  chosen by {MethodChoice(**choice).reason}")
+    params = getattr(result, "params", {})
+    if "selected_truncation" in params:
+        scores = ", ".join(
+            f"{t} {format_error(v)}" for t, v in params["selection_bijectivity"].items()
+        )
+        print(
+            f"  latent truncation: {params['selected_truncation']}, the more bijective "
+            f"between the samples ({scores})"
+        )
     print(f"{'':24s}{'input':>9s}{'output':>9s}")
     print(
         f"{'mean bijectivity error':24s}{format_error(before['bijectivity']):>9s}"

@@ -79,8 +79,9 @@ _SELECT_BETWEEN = ("hybrid", "consistent")
 """The truncations ``latent_truncation="select"`` runs side by side."""
 
 CONSISTENT_LAST = 2
-"""With ``latent_truncation="hybrid"``, the last dimensions truncated by consistency.
-Measured (20 -> 100 step 5, docs/benchmarks.md): FAUST_r the last 2 of 17 dimensions 18.81,
+"""With ``latent_truncation="hybrid"``, the last iterations truncated by consistency (with
+``final_iterations``, those at ``k_final``).  Measured without final iterations (20 -> 100
+step 5, docs/benchmarks.md): FAUST_r the last 2 of 17 dimensions 18.81,
 the last 11 19.70, all 21.14, none 18.90; TOSCA_r the last 2 27.9, the last one 28.0, the
 last 11 27.8, all 27.2, none 28.4."""
 
