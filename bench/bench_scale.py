@@ -34,7 +34,8 @@ Writes ``OUT/scale.json`` (shape below, kept stable so that runs compare over ti
                       "iterations", "dtype"}]}
 
 (``latent_per_k``, ``cpu_seconds``, ``iterations`` and ``dtype`` were added after the first
-runs; the other keys keep their meaning.)
+runs; the other keys keep their meaning.  Since session 4 ``latent_per_k`` sums the
+iterations at each ``k``, ``k_final``'s three final iterations included.)
 
 Usage: ``python bench/bench_scale.py --out bench_out [--sizes 10,100,1000]
 [--latent-sizes 1000,10000] [--latent-dtype float32]``.  Timings depend on the machine (the
@@ -67,6 +68,15 @@ N_EVAL_POINTS = 200
 def _peak_rss_gb() -> float:
     """Peak resident memory of this process (Linux reports KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9
+
+
+def _latent_per_k(history) -> dict[int, float]:
+    """Latent-step seconds by dimension, the iterations at one ``k`` summed (``k_final``:
+    the schedule's last and the final iterations)."""
+    out: dict[int, float] = {}
+    for h in history:
+        out[h.k] = out.get(h.k, 0.0) + h.seconds["cclb"]
+    return out
 
 
 def run_size(n_shapes: int, seed: int = 0) -> dict:
@@ -125,7 +135,7 @@ def run_size(n_shapes: int, seed: int = 0) -> dict:
             "nn": sec.get("p2p", 0.0),
             "total": bases_s + refine_s,
         },
-        "latent_per_k": {h.k: h.seconds["cclb"] for h in result.history},
+        "latent_per_k": _latent_per_k(result.history),
         "peak_rss_gb": _peak_rss_gb(),
         "error_initial": float(np.mean(err_init)),
         "error": float(np.mean(err)),

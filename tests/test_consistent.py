@@ -297,6 +297,16 @@ def test_select_runs_both_readings_on_the_samples_and_keeps_the_more_bijective(
         np.testing.assert_array_equal(Ya, Yb)
     assert [r.k for r in res.history] == [r.k for r in rest.history]
     assert "select" in res.history[2].seconds
+    # Beyond select_max_shapes the hybrid runs alone, as latent_truncation="hybrid".
+    seen.clear()
+    big = ConsistentZoomOut(select_max_shapes=len(shapes) - 1, **schedule).fit(shapes, net)
+    assert big.params["selected_truncation"] == "hybrid" and not big.params["selection_bijectivity"]
+    assert len(seen) == len(big.history) == 6
+    for Ya, Yb in zip(big.cclb, alone["hybrid"].cclb, strict=True):
+        np.testing.assert_array_equal(Ya, Yb)
+    for bad in (1, 2.5, True):
+        with pytest.raises(ValueError, match="select_max_shapes"):
+            ConsistentZoomOut(select_max_shapes=bad)
 
 
 def test_sample_bijectivity_is_the_mean_return_distance_both_ways():

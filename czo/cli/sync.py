@@ -204,13 +204,18 @@ def _sync(
     if choice:
         print(f"  chosen by {MethodChoice(**choice).reason}")
     params = getattr(result, "params", {})
-    if "selected_truncation" in params:
+    if params.get("selection_bijectivity"):
         scores = ", ".join(
             f"{t} {format_error(v)}" for t, v in params["selection_bijectivity"].items()
         )
         print(
             f"  latent truncation: {params['selected_truncation']}, the more bijective "
             f"between the samples ({scores})"
+        )
+    elif "selected_truncation" in params:
+        print(
+            f"  latent truncation: {params['selected_truncation']} (more than "
+            f"{params['select_max_shapes']} shapes: the readings were not compared)"
         )
     print(f"{'':24s}{'input':>9s}{'output':>9s}")
     print(

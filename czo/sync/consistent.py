@@ -112,11 +112,17 @@ class ConsistentZoomOut:
         result's ``params["selected_truncation"]`` and ``params["selection_bijectivity"]``).
         Neither reading wins everywhere (docs/benchmarks.md): hybrid on FAUST_r and
         camel_gallop, consistent on TOSCA_r's animals, and the more bijective one was the
-        more accurate on each.  Costs a second refinement on the samples.
+        more accurate on each.  Costs a second refinement on the samples; networks of more
+        than ``select_max_shapes`` shapes run the hybrid alone (``selection_bijectivity``
+        then empty).
     dense_last : encode the iterations at ``k_final`` from dense maps (Eq. 5 on every vertex
         at the previous iteration) instead of sample maps, as pyFM 1.3.1 does for the last;
         costs one dense nearest-neighbour search per pair of shapes with an edge and
         iteration.
+    select_max_shapes : largest network for which ``latent_truncation="select"`` runs
+        both readings (``None``: any size).  Measured on bench-scale's generated 100-shape
+        network (``n k = 10^4``, iterative latent solver): the second reading made the
+        refinement 1.9x slower (docs/benchmarks.md).
     final_iterations : iterations at ``k_final`` after the schedule (each from the maps of
         the one before, on every vertex with ``dense_last``): the fixed point of the last
         dimension that the schedule stops short of.  Measured (docs/benchmarks.md).
@@ -156,6 +162,7 @@ class ConsistentZoomOut:
         latent_truncation: str = "select",
         dense_last: bool = True,
         final_iterations: int = 3,
+        select_max_shapes: int | None = 200,
         orthonormalize: bool | None = None,
         weighting: str = "voting",
         max_cycles_per_edge: int | None = 50,
@@ -193,6 +200,15 @@ class ConsistentZoomOut:
         self.latent_truncation = latent_truncation
         self.dense_last = bool(dense_last)
         self.final_iterations = int(final_iterations)
+        if select_max_shapes is not None and (
+            isinstance(select_max_shapes, bool)
+            or not isinstance(select_max_shapes, int | np.integer)
+            or select_max_shapes < 2
+        ):
+            raise ValueError(
+                f"select_max_shapes must be an integer >= 2 or None, got {select_max_shapes!r}"
+            )
+        self.select_max_shapes = select_max_shapes
         self.orthonormalize = iso if orthonormalize is None else bool(orthonormalize)
         self.weighting = weighting
         self.max_cycles_per_edge = max_cycles_per_edge
@@ -213,6 +229,7 @@ class ConsistentZoomOut:
             "latent_truncation": self.latent_truncation,
             "dense_last": self.dense_last,
             "final_iterations": self.final_iterations,
+            "select_max_shapes": self.select_max_shapes,
             "orthonormalize": self.orthonormalize,
             "weighting": self.weighting,
             "max_cycles_per_edge": self.max_cycles_per_edge,
@@ -252,8 +269,13 @@ class ConsistentZoomOut:
         ks = self.iterations
         # Iterations from this one on are encoded from maps on every vertex (dense_last).
         first_dense = len(self.ks) - 1 if self.dense_last else len(ks)
-        chosen = _SELECT_BETWEEN if self.latent_truncation == "select" else None
-        runs = [_Run(t) for t in (chosen or (self.latent_truncation,))]
+        truncations = (self.latent_truncation,)
+        if self.latent_truncation == "select":
+            small = self.select_max_shapes is None or len(shapes) <= self.select_max_shapes
+            # Beyond select_max_shapes the second reading would double the latent solves of
+            # a network where they dominate: the hybrid, the smaller worst case, runs alone.
+            truncations = _SELECT_BETWEEN if small else ("hybrid",)
+        runs = [_Run(t) for t in truncations]
         # Both runs of "select" compare before the searches on every vertex, their main cost.
         compare_at = min(max(first_dense - 1, 0), len(ks) - 1)
         selection: dict[str, float] = {}
@@ -297,7 +319,7 @@ class ConsistentZoomOut:
         full = partial(embed, dense=True)
         dense = [run.submit(full, d, Y) for d, Y in zip(data, r.Ys, strict=True)]
         params = self.get_params()
-        if selection:
+        if self.latent_truncation == "select":
             params["selected_truncation"] = r.truncation
             params["selection_bijectivity"] = selection
         return CZOResult(
