@@ -141,6 +141,10 @@ def stage_work(
     for t, k in enumerate(ks):
         m = max(1, int(np.floor(fraction * k)))
         last = t + 1 == len(ks)
+        sample_maps = (
+            n * 2 * s * k * m + len(pairs) * 2 * s * s * m,
+            _F64 * len(pairs) * 2 * s * m,
+        )
         # The second reading of "select" repeats the iterations up to the comparison.
         for stage_name in (None, "select") if select and t <= compare_at else (None,):
 
@@ -176,11 +180,7 @@ def stage_work(
             if stage_name == "select" and t == compare_at:
                 # The comparison: both readings' maps between the samples.
                 for _ in range(2):
-                    put(
-                        "p2p (samples)",
-                        n * 2 * s * k * m + len(pairs) * 2 * s * s * m,
-                        _F64 * len(pairs) * 2 * s * m,
-                    )
+                    put("p2p (samples)", *sample_maps)
             elif last:
                 continue
             elif t + 1 >= start and stage_name is None:
@@ -191,11 +191,7 @@ def stage_work(
                     _F64 * sum((N[i] + N[j]) * m for i, j in pairs),
                 )
             else:
-                put(
-                    "p2p (samples)",
-                    n * 2 * s * k * m + len(pairs) * 2 * s * s * m,
-                    _F64 * len(pairs) * 2 * s * m,
-                )
+                put("p2p (samples)", *sample_maps)
     k = ks[-1]
     m = max(1, int(np.floor(fraction * k)))
     add(

@@ -203,7 +203,7 @@ def _sync(
     print(f"method: {chosen}, k {k0}:{k1}:{st}, {args.samples} samples, {args.laplacian}")
     if choice:
         print(f"  chosen by {MethodChoice(**choice).reason}")
-    params = getattr(result, "params", {})
+    params = result.params
     if params.get("selection_bijectivity"):
         scores = ", ".join(
             f"{t} {format_error(v)}" for t, v in params["selection_bijectivity"].items()

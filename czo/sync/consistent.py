@@ -300,12 +300,7 @@ class ConsistentZoomOut:
                     selection[r.truncation] = float(np.mean(run.gather(defects)))
                 best = min(runs, key=lambda r: selection[r.truncation])
                 # The discarded run's time stays in the history, under "select".
-                spent = sum(
-                    sum(rec.values())
-                    for r in runs
-                    if r is not best
-                    for rec in [h.seconds for h in r.history] + [r.watch.seconds]
-                )
+                spent = sum(r.seconds for r in runs if r is not best)
                 best.watch.seconds["select"] = spent + watch.lap("select")
                 runs = [best]
             if t + 1 < len(ks):
@@ -487,6 +482,12 @@ class _Run:
     weights: dict[tuple[int, int], float] = field(default_factory=dict)
     watch: Stopwatch = field(default_factory=Stopwatch)
     history: list[IterationRecord] = field(default_factory=list)
+
+    @property
+    def seconds(self) -> float:
+        """Time spent so far: the finished iterations and the current one."""
+        done = sum(sum(h.seconds.values()) for h in self.history)
+        return done + sum(self.watch.seconds.values())
 
 
 def _sample_bijectivity(
