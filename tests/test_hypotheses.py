@@ -47,10 +47,11 @@ def test_mirror_map_is_plausible_but_far_and_reversed(coll, probes):
     # the truth (same descriptors), far from it, and orientation-reversing.
     true, mirror = coll.ground_truth(0, 1), coll.ground_truth(0, 1, mirrored=True)
     assert error(coll, 0, 1, mirror) > 0.15
-    rev_true, disc_true = map_quality(probes[0], probes[1], true)
-    rev_mirror, disc_mirror = map_quality(probes[0], probes[1], mirror)
+    rev_true, disc_true, dist_true = map_quality(probes[0], probes[1], true)
+    rev_mirror, disc_mirror, dist_mirror = map_quality(probes[0], probes[1], mirror)
     assert rev_true < 0.1 and rev_mirror > 0.85
     assert disc_mirror < 1.5 * disc_true
+    assert dist_mirror < 1.2 * dist_true  # the mirror is an isometry
 
 
 def test_network_choice_recovers_unflipped_maps(coll):

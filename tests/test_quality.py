@@ -5,14 +5,30 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 from czo.cli import main
 from czo.datasets.symmetric import make_symmetric_collection
 from czo.errors import ResultError
-from czo.evaluation.quality import QualityReport, validate_quality
+from czo.evaluation.quality import (
+    FLAG_SCORE,
+    QualityReport,
+    _edge_graph,
+    map_quality,
+    network_map_quality,
+    orientation_score,
+    quality_probe,
+    score_from_measures,
+    validate_quality,
+)
+from czo.geometry.mesh import Mesh
+from czo.geometry.shape import prepare_shapes
+from czo.geometry.spectral import compute_basis
 from czo.io.mapfiles import write_p2p
 from czo.io.meshes import save_off
 from czo.io.results import read_result
+from czo.maps.result import InputMaps
 
 MIRRORED = 2  # every map from and to this shape is its mirror
 
@@ -119,3 +135,138 @@ def test_report_survives_czo_add(folders, tmp_path):
     np.testing.assert_array_equal(after.quality.edges, before.quality.edges)
     np.testing.assert_array_equal(after.quality.shape_score[:4], before.quality.shape_score)
     assert np.isnan(after.quality.shape_score[4])
+
+
+@pytest.fixture(scope="module")
+def pair():
+    """Two poses of the mirror-symmetric surface, their bases and quality probes."""
+    coll = make_symmetric_collection(2, 1500, seed=4)
+    shapes = prepare_shapes(coll.meshes, 30, n_samples=None, cache=False)
+    probes = [quality_probe(s.mesh, s.basis) for s in shapes]
+    return coll, shapes, probes
+
+
+def _covering_radius(probe, mesh) -> float:
+    """Largest distance along edges from a vertex to its nearest distortion sample."""
+    apex = probe.points[probe.samples]
+    return float(dijkstra(_edge_graph(mesh), indices=apex, min_only=True).max())
+
+
+def _dense_distortion(mesh_i, mesh_j, samples_i, p2p) -> float:
+    """Mean |d_i(a, b) - d_j(T a, T b)| over distinct samples, with exact edge-graph
+    distances on S_j (no snapping)."""
+    d_i = dijkstra(_edge_graph(mesh_i), indices=samples_i)[:, samples_i]
+    img = p2p[samples_i]
+    d_j = dijkstra(_edge_graph(mesh_j), indices=img)[:, img]
+    s = len(samples_i)
+    return float(np.abs(d_i - d_j).sum() / (s * (s - 1)))
+
+
+def test_distortion_of_an_exact_map_is_the_snapping_error(pair):
+    _, shapes, probes = pair
+    mesh = shapes[0].mesh
+    # Onto the same probe every sample lands on itself: exactly zero.
+    assert map_quality(probes[0], probes[0], np.arange(mesh.n_vertices))[2] == 0.0
+    # A permuted copy has other samples; each image is snapped to its nearest sample of the
+    # copy, at most the covering radius r away, so |d_i - d_j| <= 2 r on every pair.
+    perm = np.random.default_rng(0).permutation(mesh.n_vertices)
+    inv = np.argsort(perm)
+    copy = Mesh(mesh.vertices[perm], inv[mesh.faces], name="copy")
+    probe_c = quality_probe(copy, compute_basis(copy, 30, cache=False))
+    rev, _, dist = map_quality(probes[0], probe_c, inv)
+    r = _covering_radius(probe_c, copy)
+    assert rev == 0.0
+    assert dist <= 2 * r and dist < 0.03
+
+
+def _half_swapped(coll) -> np.ndarray:
+    """``T_01`` true on the half ``x > 0`` of the parameter sphere and mirrored on the other:
+    one pair of limbs swapped left/right, the other not."""
+    true, mirror = coll.ground_truth(0, 1), coll.ground_truth(0, 1, mirrored=True)
+    return np.where(coll.params[0][:, 0] > 0, true, mirror)
+
+
+def test_half_swapped_map_is_distorted_and_flagged(pair):
+    coll, shapes, probes = pair
+    meshes = [s.mesh for s in shapes]
+    samples = probes[0].points[probes[0].samples]
+    r = _covering_radius(probes[1], meshes[1])
+    exact = {}
+    for name, p2p in (
+        ("true", coll.ground_truth(0, 1)),
+        ("mirror", coll.ground_truth(0, 1, mirrored=True)),
+        ("swapped", _half_swapped(coll)),
+    ):
+        dist = map_quality(probes[0], probes[1], p2p)[2]
+        exact[name] = _dense_distortion(*meshes, samples, p2p)
+        assert abs(dist - exact[name]) <= 2 * r
+    # The mirror is an isometry, as little distorted as the truth (the reversal sees it);
+    # swapping one pair of limbs changes the distances between the halves.
+    assert abs(exact["mirror"] - exact["true"]) < 0.1 * exact["true"]
+    assert exact["swapped"] > 1.8 * exact["true"]
+    swapped = _half_swapped(coll)
+    dist = map_quality(probes[0], probes[1], swapped)[2]
+    maps = InputMaps(
+        names=[m.name for m in meshes],
+        maps={(0, 1): swapped, (1, 0): coll.ground_truth(1, 0)},
+        n_vertices=tuple(m.n_vertices for m in meshes),
+    )
+    report = network_map_quality(meshes, [s.basis for s in shapes], [(0, 1), (1, 0)], maps)
+    np.testing.assert_array_equal(report.flagged, [True, False])
+    np.testing.assert_allclose(report.distortion[0], dist)
+
+
+def test_distortion_round_trips_and_old_files_still_load(folders, tmp_path):
+    coll, root = folders
+    out = tmp_path / "r.npz"
+    argv = ["sync", str(root / "meshes"), "--maps", str(root / "maps"), "--map-base", "0"]
+    assert main([*argv, "--k", "10:20:5", "--samples", "300", "-q", "--out", str(out)]) == 0
+    _, meta = read_result(out)
+    report = meta.quality
+    assert np.isfinite(report.distortion).all() and (report.distortion > 0).all()
+    # The maps touching the mirrored shape are isometries as well: no more distorted than
+    # the others (reversal flags them), and every score is the function of its measures.
+    touching = np.array([MIRRORED in e for e in report.edges.tolist()])
+    assert report.distortion[touching].mean() < 1.3 * report.distortion[~touching].mean()
+    np.testing.assert_allclose(
+        report.score,
+        score_from_measures(report.reversal, report.discrepancy, report.distortion),
+    )
+    again = QualityReport.from_arrays(report.to_arrays())
+    np.testing.assert_array_equal(again.distortion, report.distortion)
+    # A file from before the distortion: no quality_distortion, the older score and threshold.
+    with np.load(out) as z:
+        arrays = dict(z)
+    del arrays["quality_distortion"]
+    old_score = orientation_score(arrays["quality_reversal"], arrays["quality_discrepancy"])
+    arrays["quality_score"] = old_score
+    arrays["quality_threshold"] = np.array(0.1)
+    old = tmp_path / "old.npz"
+    np.savez(old, **arrays)
+    _, meta_old = read_result(old)
+    assert np.isnan(meta_old.quality.distortion).all()
+    assert meta_old.quality.distortion.shape == (len(report.edges),)
+    np.testing.assert_array_equal(meta_old.quality.score, old_score)
+    np.testing.assert_array_equal(meta_old.quality.flagged, old_score > 0.1)
+    np.testing.assert_array_equal(
+        QualityReport.from_arrays(meta_old.quality.to_arrays()).score, old_score
+    )
+
+
+def test_part_turned_about_its_axis_is_caught_by_the_distortion(pair):
+    # Half the surface (x < 0) turned 180 degrees about the long axis: orientation is kept
+    # (only the seam tears), the descriptors half match, parts land on other parts; the
+    # two-measure score of earlier versions stays below its threshold 0.1.
+    coll, shapes, probes = pair
+    u = coll.params[0]
+    turned = np.where(u[:, :1] < 0, u * np.array([1.0, -1.0, -1.0]), u)
+    x = shapes[1].mesh.vertices
+    p2p = cKDTree(x).query(coll.embed(1, turned))[1]
+    true = coll.ground_truth(0, 1)
+    assert np.linalg.norm(x[p2p] - x[true], axis=1).mean() > 0.1  # a wrong map
+    rev, disc, dist = map_quality(probes[0], probes[1], p2p)
+    rev_t, disc_t, dist_t = map_quality(probes[0], probes[1], true)
+    assert rev < 0.15 and dist > 2 * dist_t
+    assert orientation_score(rev, disc) < 0.1
+    assert score_from_measures(rev, disc, dist) > FLAG_SCORE
+    assert score_from_measures(rev_t, disc_t, dist_t) < FLAG_SCORE / 3

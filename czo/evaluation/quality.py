@@ -2,8 +2,8 @@
 
 Consistency (bijectivity, cycles) says whether maps agree with each other, not whether they
 are right: a collection can be perfectly consistent with the left and right legs swapped on
-some shapes.  Between near-isometric shapes a wrong map shows in two intrinsic ways, and
-:func:`map_quality` measures both on a map ``T_ij : S_i -> S_j`` (``p2p_ij``, ``(n_i,)``):
+some shapes.  Between near-isometric shapes a wrong map shows in three intrinsic ways, and
+:func:`map_quality` measures them on a map ``T_ij : S_i -> S_j`` (``p2p_ij``, ``(n_i,)``):
 
 * **reversal** -- the fraction of small positively oriented triangles ``(p, q, r)`` of
   ``S_i`` (three per sample point, corners about ``radius`` apart along the surface) whose
@@ -16,19 +16,30 @@ some shapes.  Between near-isometric shapes a wrong map shows in two intrinsic w
   vertex and the WKS of its image (each band scaled to unit mean square on its shape).  It is
   blind to symmetric flips (WKS is intrinsic) but catches maps that send parts to
   non-corresponding parts (an arm onto a leg, a collapsed map).
+* **metric distortion** -- the mean ``|d_i(a, b) - d_j(T a, T b)|`` over pairs of sample
+  points ``a, b`` of ``S_i`` closer than 0.5 (geodesic distances along mesh edges, units of
+  ``sqrt(area)``).  It does not fall when a map gets smoother: parts swapped left/right
+  while the rest is not, or parts sent onto other parts, change the distances between them
+  whatever the orientation and the descriptors say.  A whole mirror is an isometry and
+  leaves it small (the reversal sees it).  The probe holds, per shape and once, the
+  distances among its sample points (the triangles' apexes, 300 farthest-point samples) and
+  every vertex's nearest sample; an image is snapped to its nearest sample, so a map costs
+  ``O(samples^2)`` and no geodesic solve.
 
-Both are measured at the probe's points only (the apexes and corners of its triangles, about
-a thousand vertices per shape), so a result that computes maps row by row (embeddings,
-Eq. 5) costs one nearest-neighbour search of those rows per edge, whatever the mesh size:
-:func:`map_quality_at` takes their images, :func:`map_quality` a dense map.
+All three are measured at the probe's points only (the apexes and corners of its triangles,
+about a thousand vertices per shape), so a result that computes maps row by row
+(embeddings, Eq. 5) costs one nearest-neighbour search of those rows per edge, whatever the
+mesh size: :func:`map_quality_at` takes their images, :func:`map_quality` a dense map.
 
-Both are combined into one **score**, an estimate of the map's mean error in units of
-``sqrt(area)`` (:func:`score_from_measures`: ``3 (reversal + 0.02) discrepancy``), and a map
-is **flagged** when the score exceeds :data:`FLAG_SCORE`.  Per shape, the score is the median
-over the maps from and to it, so a shape whose maps are wrong against most others stands
-out even when every map agrees with the others (the "consistent but wrong" case).
-Calibration and validation against ground truth (Spearman rank correlation with the true
-per-pair error, flag rates): docs/benchmarks.md, "Quality signal".
+They are combined into one **score**, an estimate of the map's mean error in units of
+``sqrt(area)`` (:func:`score_from_measures`: a log-linear fit of the true error on the
+two-measure :func:`orientation_score` and the distortion, with a floor for mirrored maps),
+and a map is **flagged** when the score exceeds :data:`FLAG_SCORE`.  Per shape, the score
+is the median over the maps from and to it, so a shape whose maps are wrong against most
+others stands out even when every map agrees with the others (the "consistent but wrong"
+case).  Calibration and validation against ground truth (Spearman rank correlation with the
+true per-pair error, flag rates, leave-one-dataset-out check): docs/benchmarks.md,
+"Quality signal".
 """
 
 from __future__ import annotations
@@ -58,6 +69,7 @@ __all__ = [
     "map_quality",
     "map_quality_at",
     "score_from_measures",
+    "orientation_score",
     "network_map_quality",
     "network_probes",
     "summary_lines",
@@ -66,9 +78,16 @@ __all__ = [
     "quality_table",
 ]
 
-FLAG_SCORE = 0.1  # a map whose estimated mean error (units of sqrt(area)) exceeds this
+# A map whose estimated mean error (units of sqrt(area)) exceeds this is flagged: the largest
+# threshold (steps of 0.005) that flags 90 % of the calibration pairs with a true error above
+# 0.1, each group of pairs weighted equally (issue 12's rule; it flags 1.4 % of those below
+# 0.05; docs/benchmarks.md, "Quality signal").
+FLAG_SCORE = 0.07
 _N_WKS = 50  # WKS bands of the descriptor discrepancy
 _RING = (0.7, 1.4)  # corners of the probe triangles lie this many radii from their apex
+# The distortion compares sample pairs closer than this on S_i (units of sqrt(area); the mean
+# geodesic distance between two points of an area-normalised human or animal is 0.5-0.6).
+_DISTORTION_RADIUS = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,6 +107,15 @@ class QualityProbe:
         ``(x_q - x_p) x (x_r - x_p)`` points along the normal at ``p``.
     descriptors : ndarray, shape (n, d)
         WKS, each band scaled to unit mean square over the vertices.
+    samples : ndarray, shape (s,), int64, or None
+        Positions in ``points`` of the distortion samples (the apexes, farthest-point
+        samples); ``None`` for a probe without distances (``distances=False``).
+    sample_distances : ndarray, shape (s, s), float32, or None
+        Geodesic distances between the samples along mesh edges (units of ``sqrt(area)``;
+        between disconnected components, the largest finite one).
+    nearest_sample : ndarray, shape (n,), int64, or None
+        For every vertex, the position in ``samples`` of its nearest sample along edges (the
+        sample an image vertex on this shape is snapped to).
     """
 
     vertices: np.ndarray
@@ -95,6 +123,9 @@ class QualityProbe:
     points: np.ndarray
     triangles: np.ndarray
     descriptors: np.ndarray
+    samples: np.ndarray | None = None
+    sample_distances: np.ndarray | None = None
+    nearest_sample: np.ndarray | None = None
 
 
 def _vertex_normals(mesh: Mesh) -> np.ndarray:
@@ -121,8 +152,9 @@ def quality_probe(
     n_points: int = 300,
     radius: float | None = None,
     seed: int = 0,
+    distances: bool = True,
 ) -> QualityProbe:
-    """Probe triangles and descriptors of one shape.
+    """Probe triangles, descriptors and sample distances of one shape.
 
     Parameters
     ----------
@@ -133,6 +165,10 @@ def quality_probe(
     radius : distance from apex to corners along mesh edges (graph distance); default
         three mean edge lengths, at least 0.04 (units of ``sqrt(area)``).
     seed : seed of the farthest-point sampling.
+    distances : also the geodesic distances among the apexes and every vertex's nearest
+        apex, for the metric distortion (one Dijkstra solve per apex over the whole edge
+        graph instead of its neighbourhood; ``False``: the probe measures reversal and
+        discrepancy only, as the per-hypothesis cost of the automatic initial maps does).
 
     Returns
     -------
@@ -143,8 +179,8 @@ def quality_probe(
     if radius is None:
         radius = max(0.04, 3.0 * float(graph.data.mean()))
     normals = outward_sign(mesh) * _vertex_normals(mesh)
-    apex = farthest_point_sampling(v, n_points, seed=seed)
-    dist = dijkstra(graph, indices=apex, limit=_RING[1] * radius)
+    apex = np.asarray(farthest_point_sampling(v, n_points, seed=seed), dtype=np.int64)
+    dist = dijkstra(graph, indices=apex, limit=np.inf if distances else _RING[1] * radius)
     tris = []
     for row, p in zip(dist, apex, strict=True):
         ring = np.flatnonzero((row > _RING[0] * radius) & (row < _RING[1] * radius))
@@ -161,14 +197,25 @@ def quality_probe(
     desc = wks(basis, _N_WKS)
     desc = desc / np.maximum(np.sqrt((desc**2).mean(axis=0)), 1e-300)
     tris_v = np.array(tris, dtype=np.int64).reshape(-1, 3)
-    points = np.unique(np.concatenate([np.asarray(apex, dtype=np.int64), tris_v.ravel()]))
-    return QualityProbe(v, normals, points, np.searchsorted(points, tris_v), desc)
+    points = np.unique(np.concatenate([apex, tris_v.ravel()]))
+    probe = QualityProbe(v, normals, points, np.searchsorted(points, tris_v), desc)
+    if not distances:
+        return probe
+    finite = np.isfinite(dist)
+    dist[~finite] = dist[finite].max() if finite.any() else 0.0
+    return replace(
+        probe,
+        samples=np.searchsorted(points, apex),
+        sample_distances=dist[:, apex].astype(np.float32),
+        nearest_sample=np.argmin(dist, axis=0).astype(np.int64),
+    )
 
 
 def map_quality(
     probe_i: QualityProbe, probe_j: QualityProbe, p2p_ij: np.ndarray
-) -> tuple[float, float]:
-    """Reversal and descriptor discrepancy of ``T_ij : S_i -> S_j`` given densely.
+) -> tuple[float, float, float]:
+    """Reversal, descriptor discrepancy and metric distortion of ``T_ij : S_i -> S_j`` given
+    densely.
 
     Parameters
     ----------
@@ -177,15 +224,17 @@ def map_quality(
 
     Returns
     -------
-    reversal, discrepancy : as :func:`map_quality_at` of ``p2p_ij[probe_i.points]``.
+    reversal, discrepancy, distortion : as :func:`map_quality_at` of
+        ``p2p_ij[probe_i.points]``.
     """
     return map_quality_at(probe_i, probe_j, np.asarray(p2p_ij)[probe_i.points])
 
 
 def map_quality_at(
     probe_i: QualityProbe, probe_j: QualityProbe, images: np.ndarray
-) -> tuple[float, float]:
-    """Reversal and descriptor discrepancy of ``T_ij : S_i -> S_j`` from the probe's images.
+) -> tuple[float, float, float]:
+    """Reversal, descriptor discrepancy and metric distortion of ``T_ij : S_i -> S_j`` from
+    the probe's images.
 
     Parameters
     ----------
@@ -200,6 +249,11 @@ def map_quality_at(
         (image triangles of zero area count as half reversed).
     discrepancy : float
         Mean ``|WKS_i(p) - WKS_j(T_ij p)|`` over the probe points and bands.
+    distortion : float
+        Mean ``|d_i(a, b) - d_j(T_ij a, T_ij b)|`` over the pairs of distinct distortion
+        samples ``a, b`` of ``S_i`` closer than 0.5 on ``S_i`` (units of ``sqrt(area)``), each
+        image snapped to its nearest sample of ``S_j`` (so ``d_j`` is read from
+        ``probe_j.sample_distances``); NaN when either probe has no distances.
     """
     images = np.asarray(images)
     if images.shape != probe_i.points.shape:
@@ -214,31 +268,81 @@ def map_quality_at(
     reversal = float(np.mean(np.where(side < 0, 1.0, np.where(side > 0, 0.0, 0.5))))
     desc_i = probe_i.descriptors[probe_i.points]
     discrepancy = float(np.abs(desc_i - probe_j.descriptors[images]).mean())
-    return reversal, discrepancy
+    return reversal, discrepancy, _distortion(probe_i, probe_j, images)
 
 
-# score = _SCORE_SCALE * (reversal + _SCORE_REVERSAL_FLOOR) * discrepancy: the scale is the
-# least-squares fit (in log error) over candidate and refined maps of FAUST_r test pairs made
-# when the score was designed; its validation on FAUST_r and TOSCA_r: docs/benchmarks.md,
-# "Quality signal".
+def _distortion(probe_i: QualityProbe, probe_j: QualityProbe, images: np.ndarray) -> float:
+    if probe_i.sample_distances is None or probe_j.sample_distances is None:
+        return float("nan")
+    snapped = probe_j.nearest_sample[images[probe_i.samples]]
+    d_i = probe_i.sample_distances
+    d_j = probe_j.sample_distances[np.ix_(snapped, snapped)]
+    near = (d_i < _DISTORTION_RADIUS) & ~np.eye(len(snapped), dtype=bool)
+    if not near.any():
+        return float("nan")
+    return float(np.abs(d_i[near] - d_j[near]).mean(dtype=np.float64))
+
+
+# orientation_score = 3 (reversal + 0.02) discrepancy: the scale is the least-squares fit (in
+# log error) over candidate and refined maps of FAUST_r test pairs made when it was designed
+# (session 3); it was the whole score until the distortion was added.
 _SCORE_SCALE = 3.0
 _SCORE_REVERSAL_FLOOR = 0.02
 
 
-def score_from_measures(
-    reversal: np.ndarray | float, discrepancy: np.ndarray | float
-) -> np.ndarray:
-    """Estimated mean error of a map (units of ``sqrt(area)``) from its two measures.
+def orientation_score(reversal: np.ndarray | float, discrepancy: np.ndarray | float) -> np.ndarray:
+    """Two-measure estimate of a map's mean error: ``3 (reversal + 0.02) discrepancy``.
 
-    ``3 (reversal + 0.02) discrepancy``.  A right map has both measures small (reversal a few
-    per cent, discrepancy what the shapes' non-isometry leaves), a mirrored one a large
-    reversal, a map onto the wrong parts a large discrepancy; the product ranks all three
-    (in the design analysis, log-linear fits with free exponents did not rank better).  It
-    underestimates a wrong map that keeps orientation and most descriptors (for example a
-    part rotated about its own axis).  Arrays broadcast.
+    The per-hypothesis cost of the automatic initial maps (their probes have no distances),
+    and the ``quality_score`` of result files written before the distortion was measured.
+    A right map has both measures small, a mirrored one a large reversal, a map onto the
+    wrong parts a large discrepancy; it underestimates a wrong map that keeps orientation
+    and most descriptors (parts partly swapped, a limb turned about its axis).  Arrays
+    broadcast.
     """
     rev = np.asarray(reversal, dtype=np.float64)
     return _SCORE_SCALE * (rev + _SCORE_REVERSAL_FLOOR) * np.asarray(discrepancy, dtype=np.float64)
+
+
+# score = max(a orientation_score^b1 distortion^b2, mirror floor).  (log a, b1, b2) =
+# (1.79, 0.43, 1.13): the least-squares fit of log(true mean error) over the test pairs of
+# FAUST_r (auto init), TOSCA_r (given and auto init) and SHREC'07 human and fourleg (auto
+# init), initial and CZO-iso maps, each of those groups weighted equally;
+# leave-one-dataset-out check and validation: docs/benchmarks.md, "Quality signal".
+_FIT = (6.0, 0.43, 1.13)
+# Mirror floor: a map reversing a fraction r of the probe triangles mirrors about
+# (r - noise) / (1 - noise) of the surface (right maps reverse up to 0.3 of them in the data
+# above), and a mirrored point lies about 0.25 from its true image (the smallest mean
+# distance between a point and its mirror image among the TOSCA_r animals; humans 0.45-0.6).
+_MIRROR_NOISE = 0.3
+_MIRROR_DISTANCE = 0.25
+
+
+def score_from_measures(
+    reversal: np.ndarray | float,
+    discrepancy: np.ndarray | float,
+    distortion: np.ndarray | float,
+) -> np.ndarray:
+    """Estimated mean error of a map (units of ``sqrt(area)``) from its three measures.
+
+    ``max(6.0 o^0.43 d^1.13, 0.25 clip((r - 0.3) / 0.7, 0, 1))`` with ``o`` the
+    :func:`orientation_score` ``3 (r + 0.02) q`` of reversal ``r`` and discrepancy ``q``,
+    and ``d`` the metric distortion.  The first term is a log-linear fit of the true error
+    (docs/benchmarks.md, "Quality signal"): the distortion carries most of it, as it grows
+    with every way a map can be wrong except a whole mirror (an isometry); the second, a
+    floor for mirrored maps, which reverse most triangles without distorting distances (none
+    is in the fitted data: about ``(r - 0.3) / 0.7`` of the surface is mirrored, each point
+    about 0.25 from its partner).  Where the distortion is NaN (a probe without distances)
+    the score is the :func:`orientation_score`.  Arrays broadcast.
+    """
+    rev = np.asarray(reversal, dtype=np.float64)
+    dist = np.asarray(distortion, dtype=np.float64)
+    orient = orientation_score(rev, discrepancy)
+    a, b1, b2 = _FIT
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fitted = a * orient**b1 * np.maximum(dist, 0.0) ** b2
+    floor = _MIRROR_DISTANCE * np.clip((rev - _MIRROR_NOISE) / (1 - _MIRROR_NOISE), 0.0, 1.0)
+    return np.where(np.isnan(dist), orient, np.maximum(fitted, floor))
 
 
 @dataclass(frozen=True, eq=False)
@@ -249,8 +353,9 @@ class QualityReport:
     ----------
     edges : ndarray, shape (E, 2), int64
         Row ``(i, j)``: the map ``T_ij : S_i -> S_j`` measured.
-    reversal, discrepancy : ndarray, shape (E,)
-        The measures of :func:`map_quality`.
+    reversal, discrepancy, distortion : ndarray, shape (E,)
+        The measures of :func:`map_quality` (distortion NaN in a report read from a result
+        file written before it was measured).
     score : ndarray, shape (E,)
         :func:`score_from_measures`: estimated mean error of each map.
     shape_score : ndarray, shape (n,)
@@ -262,6 +367,7 @@ class QualityReport:
     edges: np.ndarray
     reversal: np.ndarray
     discrepancy: np.ndarray
+    distortion: np.ndarray
     score: np.ndarray
     shape_score: np.ndarray
     threshold: float = FLAG_SCORE
@@ -292,6 +398,7 @@ class QualityReport:
             "quality_edges": np.asarray(self.edges, dtype=np.int64).reshape(-1, 2),
             "quality_reversal": np.asarray(self.reversal, dtype=np.float64),
             "quality_discrepancy": np.asarray(self.discrepancy, dtype=np.float64),
+            "quality_distortion": np.asarray(self.distortion, dtype=np.float64),
             "quality_score": np.asarray(self.score, dtype=np.float64),
             "quality_shape_score": np.asarray(self.shape_score, dtype=np.float64),
             "quality_threshold": np.array(self.threshold, dtype=np.float64),
@@ -299,11 +406,23 @@ class QualityReport:
 
     @classmethod
     def from_arrays(cls, arrays) -> QualityReport:
-        """Inverse of :meth:`to_arrays` (any mapping with those keys)."""
+        """Inverse of :meth:`to_arrays` (any mapping with those keys).
+
+        ``quality_distortion`` may be missing (files written before the metric distortion
+        was measured): it reads as NaN for every edge, and the stored ``quality_score`` (the
+        two-measure :func:`orientation_score` of those versions) and threshold are kept as
+        written, so the flags of an old file do not change when it is read.
+        """
+        edges = np.asarray(arrays["quality_edges"], dtype=np.int64).reshape(-1, 2)
+        if "quality_distortion" in arrays:
+            distortion = np.asarray(arrays["quality_distortion"], dtype=np.float64)
+        else:
+            distortion = np.full(len(edges), np.nan)
         return cls(
-            edges=np.asarray(arrays["quality_edges"], dtype=np.int64).reshape(-1, 2),
+            edges=edges,
             reversal=np.asarray(arrays["quality_reversal"], dtype=np.float64),
             discrepancy=np.asarray(arrays["quality_discrepancy"], dtype=np.float64),
+            distortion=distortion,
             score=np.asarray(arrays["quality_score"], dtype=np.float64),
             shape_score=np.asarray(arrays["quality_shape_score"], dtype=np.float64),
             threshold=float(arrays["quality_threshold"]),
@@ -312,7 +431,7 @@ class QualityReport:
 
 def _measure(
     result: MapResult, probe_i: QualityProbe, probe_j: QualityProbe, i: int, j: int, n_jobs
-) -> tuple[float, float]:
+) -> tuple[float, float, float]:
     images = result.p2p(i, j, vertices=probe_i.points, n_jobs=n_jobs)
     return map_quality_at(probe_i, probe_j, images)
 
@@ -354,8 +473,8 @@ def network_map_quality(
     measures = np.array(
         [_measure(result, probes[i], probes[j], i, j, n_jobs) for i, j in edges],
         dtype=np.float64,
-    ).reshape(-1, 2)
-    score = score_from_measures(measures[:, 0], measures[:, 1])
+    ).reshape(-1, 3)
+    score = score_from_measures(measures[:, 0], measures[:, 1], measures[:, 2])
     per_shape: list[list[float]] = [[] for _ in meshes]
     for (i, j), sc in zip(edges, score, strict=True):
         per_shape[i].append(float(sc))
@@ -365,6 +484,7 @@ def network_map_quality(
         edges=np.array(edges, dtype=np.int64).reshape(-1, 2),
         reversal=measures[:, 0],
         discrepancy=measures[:, 1],
+        distortion=measures[:, 2],
         score=score,
         shape_score=shape_score,
         threshold=threshold,
@@ -395,8 +515,8 @@ def summary_lines(
     n_edges = len(after.edges)
     lines = [
         f"{'likely wrong maps':24s}{int(before.flagged.sum()):>9d}{int(after.flagged.sum()):>9d}"
-        f"   (of {n_edges}; estimated error > {after.threshold:.2f}: reversed orientation or "
-        "mismatched descriptors)"
+        f"   (of {n_edges}; estimated error > {after.threshold:.2f}: reversed orientation, "
+        "mismatched descriptors or distorted distances)"
     ]
     if not after.flagged.any():
         if n_edges:
@@ -501,7 +621,8 @@ def benchmark_quality(
     Returns
     -------
     method name -> :func:`validate_quality` of the pairs' scores against their mean true
-    errors, with the lists ``pairs``, ``pair_scores`` and ``pair_errors`` added.
+    errors, with the lists ``pairs``, ``pair_scores``, ``pair_measures`` (reversal,
+    discrepancy and distortion of each pair) and ``pair_errors`` added.
     """
     used = sorted({s for per in errors.values() for (i, j), _ in per for s in (i, j)})
     probes = dict(zip(used, network_probes(meshes, bases, used, executor), strict=True))
@@ -511,13 +632,14 @@ def benchmark_quality(
             continue
         measures = np.array(
             [_measure(results[m], probes[i], probes[j], i, j, n_jobs) for (i, j), _ in per]
-        )
-        score = score_from_measures(measures[:, 0], measures[:, 1])
+        ).reshape(-1, 3)
+        score = score_from_measures(measures[:, 0], measures[:, 1], measures[:, 2])
         err = np.array([float(np.mean(e)) for _, e in per])
         out[m] = {
             **validate_quality(score, err),
             "pairs": [[int(i), int(j)] for (i, j), _ in per],
             "pair_scores": score.tolist(),
+            "pair_measures": measures.tolist(),
             "pair_errors": err.tolist(),
         }
     return out

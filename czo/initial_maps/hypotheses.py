@@ -18,9 +18,11 @@ swapped left/right): WKS cannot tell left from right and the orientation term of
   vertex of ``S_j`` for every vertex: right when the shapes share their orientation in space
   (scans with a common up and forward axis), whatever the pose.
 
-Each candidate gets its **own cost**, the quality score of :mod:`czo.evaluation.quality`
-(an estimate of its mean error from the reversed fraction of small triangles and the
-descriptor discrepancy), and :func:`czo.initial_maps.consensus.choose_hypotheses` picks one
+Each candidate gets its **own cost**, the two-measure score of :mod:`czo.evaluation.quality`
+(:func:`~czo.evaluation.quality.orientation_score`: an estimate of its mean error from the
+reversed fraction of small triangles and the descriptor discrepancy; the metric distortion of
+the full quality score is left out, its probe distances would cost a whole-mesh Dijkstra solve
+per sample point), and :func:`czo.initial_maps.consensus.choose_hypotheses` picks one
 per edge by that cost plus its agreement with the other edges around 2- and 3-cycles.
 
 Trade-offs (measurements in docs/benchmarks.md, "Automatic initial maps: hypotheses").
@@ -47,7 +49,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from czo.evaluation.quality import QualityProbe, map_quality, quality_probe, score_from_measures
+from czo.evaluation.quality import QualityProbe, map_quality, orientation_score, quality_probe
 from czo.geometry.mesh import Mesh
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis
@@ -172,13 +174,13 @@ def _candidates(
     if "rigid" in hypotheses:
         names.append("rigid")
         maps.append(_rigid_map(mesh_i, mesh_j, samples_i))
-    measures = [map_quality(probe_i, probe_j, p) for p in maps]
-    costs = score_from_measures(*np.array(measures).T)
+    measures = [map_quality(probe_i, probe_j, p)[:2] for p in maps]
+    costs = orientation_score(*np.array(measures).T)
     return tuple(names), maps, costs
 
 
 def _probe(mesh: Mesh, basis: Basis, seed: int) -> QualityProbe:
-    return quality_probe(mesh, basis, seed=seed)
+    return quality_probe(mesh, basis, seed=seed, distances=False)
 
 
 def choose_on_network(

@@ -274,7 +274,12 @@ def _quality(z: _Archive, n_shapes: int) -> QualityReport | None:
         return None
     report = QualityReport.from_arrays(z)
     n_edges = len(report.edges)
-    sizes = {len(report.reversal), len(report.discrepancy), len(report.score)}
+    sizes = {
+        len(report.reversal),
+        len(report.discrepancy),
+        len(report.distortion),
+        len(report.score),
+    }
     if sizes != {n_edges} or len(report.shape_score) != n_shapes:
         raise ResultError("corrupt result file: quality_* arrays of different lengths")
     if n_edges and (report.edges.min() < 0 or report.edges.max() >= n_shapes):
