@@ -154,7 +154,7 @@ def test_two_level_preconditioner_with_clusters_matches_dense_eigh():
         W = latent_block_matrix(fmaps, w, n, k)
         X = np.random.default_rng(0).standard_normal((n * k, 5))
         np.testing.assert_allclose(op(X), W @ X, atol=1e-12)
-        precond = TwoLevelPreconditioner(op, fmaps, w, coarse_max=5 * k)
+        precond = TwoLevelPreconditioner(op, fmaps, w, coarse_max=5 * k, coarse_share=1.0)
         assert precond.n_clusters == len(np.bincount(tree_clusters(n, w, 6)[0]))
         X0 = np.random.default_rng(1).standard_normal((n * k, k + 4))
         vals, vecs, its = lobpcg_smallest(
@@ -164,6 +164,47 @@ def test_two_level_preconditioner_with_clusters_matches_dense_eigh():
     np.testing.assert_allclose(vals[:k], ref_vals[:k], rtol=1e-9)
     assert np.linalg.svd(ref[:, :k].T @ vecs[:, :k], compute_uv=False).min() > 1 - 1e-9
     assert 0 < its < 300
+
+
+def test_coarse_matrix_is_the_galerkin_product_and_its_size_follows_the_share():
+    n, k = 30, 12
+    fmaps, w = noisy_network(n, k)
+    W = latent_block_matrix(fmaps, w, n, k)
+    with ThreadPoolExecutor(2) as pool:
+        op = LatentOperator(fmaps, w, n, k, np.array([0, 13, 30]), pool)
+        precond = TwoLevelPreconditioner(op, fmaps, w, coarse_max=5 * k, coarse_share=1.0)
+        # 5% of n k = 18 unknowns: clusters of ceil(360 / 18) = 20 shapes, so at most 2.
+        small = TwoLevelPreconditioner(op, fmaps, w, coarse_max=5 * k)
+    nc = precond.n_clusters
+    assert nc >= 3 and small.n_clusters <= 2
+    P = np.zeros((n * k, nc * k))  # P_c: block (i, cluster(i)) = T_i
+    for i in range(n):
+        c = precond.cluster[i]
+        P[i * k : (i + 1) * k, c * k : (c + 1) * k] = precond.T[i]
+    L = np.tril(precond.factor[0])
+    shift = 1e-8 * op.scale * np.eye(nc * k)
+    np.testing.assert_allclose(L @ L.T - shift, P.T @ W @ P, atol=1e-9 * np.abs(W).max())
+
+
+def test_lobpcg_stops_at_a_cluster_that_the_cut_splits():
+    # Eigenvalues 1..5, then 7 and 7 + 1e-9 straddling the cut at m = 6: the 6th vector is
+    # any vector of that pair's plane, so the solver may stop before its residual is below
+    # tol, with the 6th column in the plane and the first five converged.
+    N, m, tol = 400, 6, 1e-6
+    d = np.concatenate(
+        [np.arange(1.0, m), [m + 1.0, m + 1.0 + 1e-9], np.linspace(9, 60, N - m - 1)]
+    )
+    Q = ortho_group.rvs(N, random_state=0)
+    A = (Q * d) @ Q.T
+    X0 = np.random.default_rng(0).standard_normal((N, m + 4))
+    vals, X, _ = lobpcg_smallest(
+        lambda Y: A @ Y, X0, m, lambda R: R, RowBlocks(np.array([0, N]), None), tol=tol
+    )
+    residual = np.linalg.norm(A @ X[:, :m] - X[:, :m] * vals[:m], axis=0)
+    assert (residual[: m - 1] <= tol).all() and residual[m - 1] > tol
+    np.testing.assert_allclose(vals[:m], d[:m], rtol=1e-9)
+    plane = Q[:, m - 1 : m + 1]
+    assert np.linalg.norm(plane.T @ X[:, m - 1]) > 1 - 1e-9
 
 
 def test_canonicalisation_diagonalises_E_and_cclb_truncates():

@@ -318,6 +318,11 @@ class TwoLevelPreconditioner:
     op : the operator ``W`` (its row blocks and threads are reused).
     fmaps, weights : the network ``W`` was built from (for the clusters and transports).
     coarse_max : largest number of coarse unknowns (``clusters x k``).
+    coarse_share : and at most this share of ``n k``.  The coarse space pays on big networks
+        only: on FAUST_r (``n k = 10^4``, ``k = 100``) 3400 coarse unknowns took 16
+        iterations where 500 took 18, but their set-up made the solve 5.8 s instead of 3.3;
+        on a 300-shape generated network (``n k = 3 10^4``, ``k = 95``) 3800 took 37
+        iterations and 16.6 s, 1500 took 35 and 14.1 s (docs/benchmarks.md).
     """
 
     def __init__(
@@ -326,6 +331,7 @@ class TwoLevelPreconditioner:
         fmaps: Mapping[tuple[int, int], np.ndarray],
         weights: Mapping[tuple[int, int], float],
         coarse_max: int = 4000,
+        coarse_share: float = 0.05,
     ) -> None:
         n, k = op.n, op.k
         self.op = op
@@ -336,7 +342,8 @@ class TwoLevelPreconditioner:
             self.dinv[lo:hi] = np.linalg.inv(op.diag[lo:hi].astype(np.float64))
 
         rows.map(invert)
-        size = max(1, -(-n * k // coarse_max))
+        coarse = max(k, min(coarse_max, int(coarse_share * n * k)))
+        size = max(1, -(-n * k // coarse))
         cluster, parent, order = tree_clusters(n, weights, size)
         nc = int(cluster.max()) + 1
         # T_i: the identity at the cluster's root carried down the tree, T_v = polar(C_uv T_u).
@@ -366,19 +373,38 @@ class TwoLevelPreconditioner:
         self.T, self.cluster, self.n_clusters = T, cluster, nc
         # Coarse matrix P_c^T W P_c, block (c, d) = sum of T_a^T W_ab T_b over a in c, b in d,
         # in batches of blocks.
+        # Only the upper triangle of cluster pairs is summed (block (d, c) is the transpose
+        # of (c, d)); each batch's blocks are sorted by cluster pair and summed with one
+        # reduceat (np.add.at on k x k blocks cost more than the products).
         Ac = np.zeros((nc, nc, k, k))
         Tt = T.transpose(0, 2, 1)
+
+        def accumulate(ca: np.ndarray, cb: np.ndarray, blocks: np.ndarray) -> None:
+            swap = ca > cb
+            blocks[swap] = blocks[swap].transpose(0, 2, 1)
+            lo_c, hi_c = np.where(swap, cb, ca), np.where(swap, ca, cb)
+            key = lo_c * nc + hi_c
+            order = np.argsort(key, kind="stable")
+            key = key[order]
+            starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+            sums = np.add.reduceat(blocks[order], starts, axis=0)
+            Ac[key[starts] // nc, key[starts] % nc] += sums
+
         for lo in range(0, n, _BATCH):
             sl = slice(lo, lo + _BATCH)
             c = cluster[sl]
-            np.add.at(Ac, (c, c), Tt[sl] @ op.diag[sl] @ T[sl])
+            accumulate(c, c, Tt[sl] @ op.diag[sl] @ T[sl])
         for lo in range(0, len(op.pairs), _BATCH):
             a, b = op.pairs[lo : lo + _BATCH].T
+            ca, cb = cluster[a], cluster[b]
             block = Tt[a] @ op.blocks[lo : lo + _BATCH] @ T[b]
-            np.add.at(Ac, (cluster[a], cluster[b]), block)
-            np.add.at(Ac, (cluster[b], cluster[a]), block.transpose(0, 2, 1))
+            # A pair inside one cluster adds W_ab and W_ba = W_ab^T to its diagonal block.
+            inside = ca == cb
+            block[inside] += block[inside].transpose(0, 2, 1)
+            accumulate(ca, cb, block)
         Ac = Ac.transpose(0, 2, 1, 3).reshape(nc * k, nc * k)
-        Ac = 0.5 * (Ac + Ac.T)
+        # The lower block triangle is the transpose of the upper one.
+        Ac = np.triu(Ac) + np.triu(Ac, 1).T
         # W is positive semi-definite with its wanted eigenvalues near 0: a small shift
         # keeps the coarse factor defined without changing what it amplifies.
         Ac[np.diag_indices_from(Ac)] += 1e-8 * op.scale
@@ -446,7 +472,12 @@ def lobpcg_smallest(
     precond : ``R -> M R``, ``M`` symmetric positive definite, ideally close to ``A^-1``.
     rows : the row blocks the dense work is split over.
     tol : a column is converged when ``||A x - theta x|| <= tol``; converged columns get no
-        new search direction (soft locking).
+        new search direction (soft locking).  The solve stops when each of the first ``m``
+        is converged or cannot be told from the first unwanted one: a wanted Ritz value
+        within ``tol`` of ``theta_m`` (0-based) belongs to a cluster that the cut at ``m``
+        splits, where no residual of that size picks one vector (on a 300-shape generated
+        network at ``k = m = 100``, ``theta_99 = 0.0683`` and ``theta_100 = 0.06836`` with
+        ``tol = 7.9e-4``: 91 iterations to converge the pair, 16 without it).
 
     Returns
     -------
@@ -477,7 +508,7 @@ def lobpcg_smallest(
     for it in range(maxiter):
         norms = _residuals(rows, S[:, :p], AS[:, :p], theta, R)
         active = norms > tol
-        if not active[:m].any():
+        if not (active[:m] & ~_unresolvable(theta, m, tol)).any():
             return theta, np.ascontiguousarray(S[:, :p]), it
         H = np.ascontiguousarray(precond(R if active.all() else R[:, active]))
         before = rows.column_norms(H)
@@ -519,6 +550,14 @@ def lobpcg_smallest(
         stacklevel=2,
     )
     return theta, np.ascontiguousarray(S[:, :p]), maxiter
+
+
+def _unresolvable(theta: np.ndarray, m: int, tol: float) -> np.ndarray:
+    """``(m,)`` bool: wanted Ritz values within ``tol`` of the first unwanted one
+    (:func:`lobpcg_smallest`); none if there is no unwanted column."""
+    if len(theta) <= m:
+        return np.zeros(m, dtype=bool)
+    return theta[:m] >= theta[m] - tol
 
 
 def _residuals(
