@@ -167,10 +167,13 @@ def _candidates(
     ``fmap_ji`` is ``C_ji`` (the solve of this edge), ``fmap_ij`` the solve of the reverse
     edge (``None`` when it is not in the network)."""
     evecs_i, evecs_j = feat_i.basis.evecs, feat_j.basis.evecs
-    names, maps = ["fmap"], [p2p_from_fmap(fmap_ji, evecs_j, evecs_i, n_jobs=1)]
+    # float32 searches: twice as fast, and the initial maps only start the refinement
+    # (FAUST_r auto init: docs/benchmarks.md).
+    search = {"n_jobs": 1, "dtype": np.float32}
+    names, maps = ["fmap"], [p2p_from_fmap(fmap_ji, evecs_j, evecs_i, **search)]
     if "transpose" in hypotheses and fmap_ij is not None:
         names.append("transpose")
-        maps.append(p2p_from_fmap(fmap_ij.T, evecs_j, evecs_i, n_jobs=1))
+        maps.append(p2p_from_fmap(fmap_ij.T, evecs_j, evecs_i, **search))
     if "rigid" in hypotheses:
         names.append("rigid")
         maps.append(_rigid_map(mesh_i, mesh_j, samples_i))
