@@ -261,9 +261,9 @@ def spy_truncations(monkeypatch) -> list[tuple[int, bool]]:
     seen = []
     inner = ConsistentZoomOut._latent_bases
 
-    def spy(self, fmaps, weights, shapes, k, start, consistent):
+    def spy(self, fmaps, weights, shapes, k, start, consistent, tol):
         seen.append((k, consistent))
-        return inner(self, fmaps, weights, shapes, k, start, consistent)
+        return inner(self, fmaps, weights, shapes, k, start, consistent, tol)
 
     monkeypatch.setattr(ConsistentZoomOut, "_latent_bases", spy)
     return seen
@@ -307,6 +307,39 @@ def test_select_runs_both_readings_on_the_samples_and_keeps_the_more_bijective(
     for bad in (1, 2.5, True):
         with pytest.raises(ValueError, match="select_max_shapes"):
             ConsistentZoomOut(select_max_shapes=bad)
+
+
+def test_latent_tolerance_is_tight_only_at_the_last_two_iterations(
+    collection, refined, monkeypatch
+):
+    import czo.sync.consistent as module
+
+    _, shapes = collection
+    net = MapNetwork.from_shapes(shapes, refined[0])
+    seen = []
+    inner = module.latent_eigenvectors
+
+    def spy(*args, tol, **kwargs):
+        seen.append(tol)
+        return inner(*args, tol=tol, **kwargs)
+
+    monkeypatch.setattr(module, "latent_eigenvectors", spy)
+    schedule = dict(k_init=20, k_final=35, step=5, final_iterations=1, dense_max=0)
+    early = ConsistentZoomOut(latent_truncation="hybrid", latent_tol=1e-5, **schedule)
+    early.fit(shapes, net)
+    assert seen == [3e-4, 3e-4, 3e-4, 1e-5, 1e-5]
+    assert early.get_params()["latent_tol_early"] == 3e-4
+    seen.clear()
+    ConsistentZoomOut(latent_truncation="hybrid", latent_tol_early=None, **schedule).fit(
+        shapes, net
+    )
+    assert seen == [1e-4] * 5
+    for name in ("latent_tol", "latent_tol_early"):
+        for bad in (0, -1e-3, True, "1e-3"):
+            with pytest.raises(ValueError, match=name):
+                ConsistentZoomOut(**{name: bad})
+    with pytest.raises(ValueError, match="latent_tol"):
+        ConsistentZoomOut(latent_tol=None)
 
 
 def test_sample_bijectivity_is_the_mean_return_distance_both_ways():

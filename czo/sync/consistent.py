@@ -86,6 +86,25 @@ the last 11 19.70, all 21.14, none 18.90; TOSCA_r the last 2 27.9, the last one 
 last 11 27.8, all 27.2, none 28.4."""
 
 
+TIGHT_LAST = 2
+"""Iterations at the end solved to ``latent_tol`` (the earlier ones to ``latent_tol_early``):
+the last one, whose bases give the output maps, and the one whose maps it encodes."""
+
+EARLY_TOL = 3e-4
+"""Default ``latent_tol_early``.  Against ``1e-4`` everywhere (docs/benchmarks.md): FAUST_r
+from landmarks 17.97 -> 17.97, automatic 18.34 -> 18.38, TOSCA_r (iterative solver forced)
+26.89 -> 26.93 (exact 26.91); 1000 generated shapes, latent step 434 -> 346 s.  ``1e-3``
+halves the iterations but left one FAUST_r shape partly wrong (17.97 -> 18.53)."""
+
+
+def _positive(value: object) -> bool:
+    return (
+        isinstance(value, float | int | np.floating | np.integer)
+        and not isinstance(value, bool)
+        and float(value) > 0
+    )
+
+
 class ConsistentZoomOut:
     """Consistent ZoomOut refinement of a map network.
 
@@ -134,8 +153,11 @@ class ConsistentZoomOut:
     dense_max : largest ``n k`` for the exact (dense) eigensolver in the latent basis step;
         larger networks use the iterative solver of :mod:`czo.sync.latent`, warm-started from
         the previous dimension.
-    latent_tol : residual tolerance of that iterative solver
+    latent_tol : residual tolerance of that iterative solver at the last
+        :data:`TIGHT_LAST` iterations, whose bases give the output maps
         (:data:`czo.sync.latent.DEFAULT_TOL`, calibrated on the maps).
+    latent_tol_early : its tolerance at the iterations before, whose bases only start the
+        next iteration (:data:`EARLY_TOL`; ``None``: ``latent_tol`` everywhere).
     seed : seed of cycle sampling.
     executor : where the per-shape and per-edge work runs: a
         :class:`concurrent.futures.Executor` (default: a thread pool over the cores, BLAS at
@@ -168,6 +190,7 @@ class ConsistentZoomOut:
         max_cycles_per_edge: int | None = 50,
         dense_max: int = 2000,
         latent_tol: float = DEFAULT_TOL,
+        latent_tol_early: float | None = EARLY_TOL,
         seed: int = 0,
         executor: Executor | None = None,
         progress: Callable[[Iterable], Iterable] | None = None,
@@ -213,7 +236,11 @@ class ConsistentZoomOut:
         self.weighting = weighting
         self.max_cycles_per_edge = max_cycles_per_edge
         self.dense_max = dense_max
+        for name, value in (("latent_tol", latent_tol), ("latent_tol_early", latent_tol_early)):
+            if not (value is None and name == "latent_tol_early" or _positive(value)):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
         self.latent_tol = latent_tol
+        self.latent_tol_early = latent_tol_early
         self.seed = seed
         self.executor = executor
         self.progress = progress
@@ -235,6 +262,7 @@ class ConsistentZoomOut:
             "max_cycles_per_edge": self.max_cycles_per_edge,
             "dense_max": self.dense_max,
             "latent_tol": self.latent_tol,
+            "latent_tol_early": self.latent_tol_early,
             "seed": self.seed,
         }
 
@@ -393,7 +421,11 @@ class ConsistentZoomOut:
         consistent = r.truncation == "consistent" or (
             r.truncation == "hybrid" and t + CONSISTENT_LAST >= len(self.iterations)
         )
-        r.Ys, r.latent = self._latent_bases(fmaps, weights, shapes, k, r.latent, consistent)
+        # Only the last iterations' bases make the output maps; the earlier ones only start
+        # the next iteration, which corrects them (docs/benchmarks.md, "Latent solver, session 6").
+        final = t + TIGHT_LAST >= len(self.iterations)
+        tol = self.latent_tol if final or self.latent_tol_early is None else self.latent_tol_early
+        r.Ys, r.latent = self._latent_bases(fmaps, weights, shapes, k, r.latent, consistent, tol)
         del fmaps
         if self.orthonormalize:
             r.Ys = [orthonormalize_columns(Y) for Y in r.Ys]
@@ -438,6 +470,7 @@ class ConsistentZoomOut:
         k: int,
         start: LatentEigenvectors | None,
         consistent: bool,
+        tol: float,
     ) -> tuple[list[np.ndarray], LatentEigenvectors]:
         """:func:`czo.sync.latent.cclb` warm-started from ``start`` (the previous dimension's
         eigenvectors, extra ones included): per shape ``(k, floor(fraction k))``, the most
@@ -451,7 +484,7 @@ class ConsistentZoomOut:
             k,
             m if consistent else k,
             dense_max=self.dense_max,
-            tol=self.latent_tol,
+            tol=tol,
             start=start,
         )
         Ys = canonicalize(latent.bases(), [s.basis.evals[:k] for s in shapes])
