@@ -181,7 +181,8 @@ def test_coarse_matrix_is_the_galerkin_product_and_its_size_follows_the_share():
     for i in range(n):
         c = precond.cluster[i]
         P[i * k : (i + 1) * k, c * k : (c + 1) * k] = precond.T[i]
-    L = np.tril(precond.factor[0])
+    factor, lower = precond.factor
+    L = np.tril(factor) if lower else np.triu(factor).T
     shift = 1e-8 * op.scale * np.eye(nc * k)
     np.testing.assert_allclose(L @ L.T - shift, P.T @ W @ P, atol=1e-9 * np.abs(W).max())
 

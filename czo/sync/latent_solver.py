@@ -373,10 +373,13 @@ class TwoLevelPreconditioner:
         self.T, self.cluster, self.n_clusters = T, cluster, nc
         # Coarse matrix P_c^T W P_c, block (c, d) = sum of T_a^T W_ab T_b over a in c, b in d,
         # in batches of blocks.
-        # Only the upper triangle of cluster pairs is summed (block (d, c) is the transpose
-        # of (c, d)); each batch's blocks are sorted by cluster pair and summed with one
-        # reduceat (np.add.at on k x k blocks cost more than the products).
-        Ac = np.zeros((nc, nc, k, k))
+        # Only the upper block triangle is summed, in place in the (nc k, nc k) matrix: the
+        # Cholesky factorisation reads that triangle alone (block (d, c) is the transpose of
+        # (c, d); symmetrising the whole matrix cost a quarter of the set-up at 1000 shapes).
+        # Each batch's blocks are sorted by cluster pair and summed with one reduceat
+        # (np.add.at on k x k blocks cost more than the products).
+        Ac = np.zeros((nc * k, nc * k))
+        by_block = Ac.reshape(nc, k, nc, k)  # a view: block (c, d) is by_block[c, :, d, :]
         Tt = T.transpose(0, 2, 1)
 
         def accumulate(ca: np.ndarray, cb: np.ndarray, blocks: np.ndarray) -> None:
@@ -388,7 +391,7 @@ class TwoLevelPreconditioner:
             key = key[order]
             starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
             sums = np.add.reduceat(blocks[order], starts, axis=0)
-            Ac[key[starts] // nc, key[starts] % nc] += sums
+            by_block[key[starts] // nc, :, key[starts] % nc, :] += sums
 
         for lo in range(0, n, _BATCH):
             sl = slice(lo, lo + _BATCH)
@@ -402,14 +405,11 @@ class TwoLevelPreconditioner:
             inside = ca == cb
             block[inside] += block[inside].transpose(0, 2, 1)
             accumulate(ca, cb, block)
-        Ac = Ac.transpose(0, 2, 1, 3).reshape(nc * k, nc * k)
-        # The lower block triangle is the transpose of the upper one.
-        Ac = np.triu(Ac) + np.triu(Ac, 1).T
         # W is positive semi-definite with its wanted eigenvalues near 0: a small shift
         # keeps the coarse factor defined without changing what it amplifies.
         Ac[np.diag_indices_from(Ac)] += 1e-8 * op.scale
         with threadpool_limits(max(1, len(rows.bounds) - 1)):
-            self.factor = sla.cho_factor(Ac, lower=True, overwrite_a=True, check_finite=False)
+            self.factor = sla.cho_factor(Ac, lower=False, overwrite_a=True, check_finite=False)
 
     def transported(self, columns: np.ndarray) -> np.ndarray:
         """Columns ``columns`` of the identity carried from the root of the spanning tree to
