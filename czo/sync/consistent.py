@@ -236,9 +236,12 @@ class ConsistentZoomOut:
         self.weighting = weighting
         self.max_cycles_per_edge = max_cycles_per_edge
         self.dense_max = dense_max
-        for name, value in (("latent_tol", latent_tol), ("latent_tol_early", latent_tol_early)):
-            if not (value is None and name == "latent_tol_early" or _positive(value)):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if not _positive(latent_tol):
+            raise ValueError(f"latent_tol must be a positive number, got {latent_tol!r}")
+        if latent_tol_early is not None and not _positive(latent_tol_early):
+            raise ValueError(
+                f"latent_tol_early must be a positive number or None, got {latent_tol_early!r}"
+            )
         self.latent_tol = latent_tol
         self.latent_tol_early = latent_tol_early
         self.seed = seed
