@@ -183,7 +183,7 @@ class GeneratedFmaps(Mapping):
 
 def run_latent(n_shapes: int, dtype: str, seed: int = 0) -> dict:
     """The latent step alone at ``k = 100``, from a cold start (no previous dimension), with
-    the blocks of ``W`` in ``dtype``."""
+    the iterative solver's data (blocks of ``W``, preconditioner, workspaces) in ``dtype``."""
     from czo.sync.latent import latent_eigenvectors
 
     fmaps = GeneratedFmaps(n_shapes, K, seed)
@@ -280,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         "--latent-dtype",
         default="float32",
         choices=("float32", "float64"),
-        help="precision of W's blocks in the latent-only runs (float32)",
+        help="precision of the latent solver's data in the latent-only runs (float32)",
     )
     p.add_argument("--child", nargs=2, metavar=("KIND", "N"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)

@@ -309,19 +309,20 @@ def test_select_runs_both_readings_on_the_samples_and_keeps_the_more_bijective(
             ConsistentZoomOut(select_max_shapes=bad)
 
 
-def test_latent_tolerance_is_tight_only_at_the_last_two_iterations(
+def test_latent_tolerance_is_tight_only_at_the_last_two_iterations_and_dtype_is_passed(
     collection, refined, monkeypatch
 ):
     import czo.sync.consistent as module
 
     _, shapes = collection
     net = MapNetwork.from_shapes(shapes, refined[0])
-    seen = []
+    seen, dtypes = [], []
     inner = module.latent_eigenvectors
 
-    def spy(*args, tol, **kwargs):
+    def spy(*args, tol, dtype, **kwargs):
         seen.append(tol)
-        return inner(*args, tol=tol, **kwargs)
+        dtypes.append(dtype)
+        return inner(*args, tol=tol, dtype=dtype, **kwargs)
 
     monkeypatch.setattr(module, "latent_eigenvectors", spy)
     schedule = dict(k_init=20, k_final=35, step=5, final_iterations=1, dense_max=0)
@@ -334,6 +335,22 @@ def test_latent_tolerance_is_tight_only_at_the_last_two_iterations(
         shapes, net
     )
     assert seen == [1e-4] * 5
+    # "auto": float64 below FLOAT32_MIN_SIZE (n k here is at most 10 x 35), float32 from it.
+    assert set(dtypes) == {np.float64}
+    for chosen, kwargs in (
+        (np.float32, dict(latent_dtype="float32")),
+        (np.float64, dict(latent_dtype="float64")),
+    ):
+        dtypes.clear()
+        ConsistentZoomOut(latent_truncation="hybrid", **kwargs, **schedule).fit(shapes, net)
+        assert set(dtypes) == {chosen}
+    monkeypatch.setattr(module, "FLOAT32_MIN_SIZE", len(shapes) * 30)
+    dtypes.clear()
+    ConsistentZoomOut(latent_truncation="hybrid", **schedule).fit(shapes, net)
+    assert dtypes == [np.float64, np.float64] + [np.float32] * 3  # k = 20, 25, then 30, 35, 35
+    for bad in ("float16", np.float32, None):
+        with pytest.raises(ValueError, match="latent_dtype"):
+            ConsistentZoomOut(latent_dtype=bad)
     for name in ("latent_tol", "latent_tol_early"):
         for bad in (0, -1e-3, True, "1e-3"):
             with pytest.raises(ValueError, match=name):

@@ -343,4 +343,44 @@ def test_float32_blocks_give_the_dense_eigenvectors_to_float32_accuracy():
     sol = latent_eigenvectors(fmaps, w, n, k, 9, dense_max=0, tol=1e-5, dtype=np.float32)
     np.testing.assert_allclose(sol.values[:9], vals[:9], rtol=1e-4)
     X9 = sol.vectors.reshape(n * k, -1)[:, :9]
+    assert sol.vectors.dtype == np.float64
     assert np.linalg.svd(vecs[:, :9].T @ X9, compute_uv=False).min() > 1 - 1e-6
+
+
+def test_float32_solver_on_a_network_narrower_than_its_block():
+    # n k = 36 rows, p = 20 columns: [X | P | H] has 60 columns, so most new directions are
+    # dependent up to float32 rounding and must be dropped, not orthonormalised.
+    n, k = 3, 12
+    fmaps, w = noisy_network(n, k)  # a ring of 3 with noisy maps both ways
+    pairs = [(0, 1), (1, 2), (2, 0)]
+    fmaps = {e: fmaps.get(e, np.eye(k)) for p in pairs for e in (p, p[::-1])}
+    w = {e: 1.0 for e in fmaps}
+    vals, vecs = np.linalg.eigh(latent_block_matrix(fmaps, w, n, k))
+    sol = latent_eigenvectors(fmaps, w, n, k, dense_max=0, tol=1e-5, dtype=np.float32)
+    np.testing.assert_allclose(sol.values[:k], vals[:k], rtol=1e-4, atol=1e-5)
+    X = sol.vectors.reshape(n * k, -1)[:, :k]
+    np.testing.assert_allclose(X.T @ X, np.eye(k), atol=1e-5)
+    assert np.linalg.svd(vecs[:, :k].T @ X, compute_uv=False).min() > 1 - 1e-5
+
+
+def test_float32_preconditioner_and_gram_keep_float32_data_and_float64_sums():
+    n, k = 30, 12
+    fmaps, w = noisy_network(n, k)
+    op32 = LatentOperator(fmaps, w, n, k, np.array([0, 13, n]), dtype=np.float32)
+    op64 = LatentOperator(fmaps, w, n, k, np.array([0, 13, n]))
+    R = np.random.default_rng(4).standard_normal((n * k, 6))
+    M32 = TwoLevelPreconditioner(op32, fmaps, w, coarse_max=5 * k, coarse_share=1.0)
+    M64 = TwoLevelPreconditioner(op64, fmaps, w, coarse_max=5 * k, coarse_share=1.0)
+    assert M32.dinv.dtype == np.float32
+    Z32 = M32(R.astype(np.float32))
+    assert Z32.dtype == np.float32
+    Z64 = M64(R)
+    assert 0 < np.abs(Z32 - Z64).max() < 1e-5 * np.abs(Z64).max()
+    # Gram of float32 blocks: float64 result, summed by chunks (here 4 of them).
+    rows = RowBlocks(np.array([0, 9000, 20000]), None)
+    rows.CHUNK_ROWS = 4096
+    A = np.random.default_rng(5).random((20000, 3)).astype(np.float32)
+    G = rows.gram(A, A)
+    exact = A.astype(np.float64).T @ A.astype(np.float64)
+    assert G.dtype == np.float64
+    np.testing.assert_allclose(G, exact, rtol=1e-6)

@@ -97,6 +97,13 @@ from landmarks 17.97 -> 17.97, automatic 18.34 -> 18.38, TOSCA_r (iterative solv
 halves the iterations but left one FAUST_r shape partly wrong (17.97 -> 18.53)."""
 
 
+FLOAT32_MIN_SIZE = 50_000
+"""Smallest ``n k`` at which ``latent_dtype="auto"`` solves the latent step in float32 (500
+shapes at ``k = 100``).  At 1000 generated shapes (``n k = 10^5``) float32 cut the latent
+step from 346 to ... s at the same error; at FAUST_r's ``10^4`` it would save about 14 s of
+190 and moved one borderline shape (docs/benchmarks.md)."""
+
+
 def _positive(value: object) -> bool:
     return (
         isinstance(value, float | int | np.floating | np.integer)
@@ -158,6 +165,14 @@ class ConsistentZoomOut:
         (:data:`czo.sync.latent.DEFAULT_TOL`, calibrated on the maps).
     latent_tol_early : its tolerance at the iterations before, whose bases only start the
         next iteration (:data:`EARLY_TOL`; ``None``: ``latent_tol`` everywhere).
+    latent_dtype : ``"auto"`` (default), ``"float32"`` or ``"float64"``: precision of that
+        iterative solver's data (blocks of ``W``, preconditioner, workspaces; its sums and
+        small dense problems stay float64, :func:`czo.sync.latent.latent_eigenvectors`).
+        float32 halves its memory and about halves its time, but like any change of the
+        solves it moves the shapes that sit between two basins (FAUST_r from landmarks:
+        17.97 -> 18.40, one shape's five pairs); ``"auto"`` takes float32 from ``n k >=``
+        :data:`FLOAT32_MIN_SIZE`, where the latent step is the largest stage, and float64
+        below (docs/benchmarks.md).  The dense solver of small networks is float64.
     seed : seed of cycle sampling.
     executor : where the per-shape and per-edge work runs: a
         :class:`concurrent.futures.Executor` (default: a thread pool over the cores, BLAS at
@@ -191,6 +206,7 @@ class ConsistentZoomOut:
         dense_max: int = 2000,
         latent_tol: float = DEFAULT_TOL,
         latent_tol_early: float | None = EARLY_TOL,
+        latent_dtype: str = "auto",
         seed: int = 0,
         executor: Executor | None = None,
         progress: Callable[[Iterable], Iterable] | None = None,
@@ -244,6 +260,11 @@ class ConsistentZoomOut:
             )
         self.latent_tol = latent_tol
         self.latent_tol_early = latent_tol_early
+        if latent_dtype not in ("auto", "float32", "float64"):
+            raise ValueError(
+                f"latent_dtype must be 'auto', 'float32' or 'float64', got {latent_dtype!r}"
+            )
+        self.latent_dtype = latent_dtype
         self.seed = seed
         self.executor = executor
         self.progress = progress
@@ -266,6 +287,7 @@ class ConsistentZoomOut:
             "dense_max": self.dense_max,
             "latent_tol": self.latent_tol,
             "latent_tol_early": self.latent_tol_early,
+            "latent_dtype": self.latent_dtype,
             "seed": self.seed,
         }
 
@@ -465,6 +487,12 @@ class ConsistentZoomOut:
         """The 3-cycles that voting weighs the functional ``edges`` by (:func:`three_cycles`)."""
         return three_cycles(edges, max_cycles_per_edge=self.max_cycles_per_edge, seed=self.seed)
 
+    def _latent_dtype(self, size: int) -> type:
+        """Precision of the iterative latent solver for ``n k = size`` (``latent_dtype``)."""
+        if self.latent_dtype == "auto":
+            return np.float32 if size >= FLOAT32_MIN_SIZE else np.float64
+        return np.dtype(self.latent_dtype).type
+
     def _latent_bases(
         self,
         fmaps: Mapping[tuple[int, int], np.ndarray],
@@ -489,6 +517,7 @@ class ConsistentZoomOut:
             dense_max=self.dense_max,
             tol=tol,
             start=start,
+            dtype=self._latent_dtype(len(shapes) * k),
         )
         Ys = canonicalize(latent.bases(), [s.basis.evals[:k] for s in shapes])
         return (Ys if consistent else [Y[:, :m] for Y in Ys]), latent

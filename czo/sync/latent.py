@@ -149,8 +149,10 @@ def latent_eigenvectors(
         padded with zero rows for the new dimensions, start LOBPCG; the other wanted columns
         start as unit vectors carried along a spanning tree of the network.
     n_threads : threads for the iterative solver (default: the cores), one BLAS thread each.
-    dtype : precision of the iterative solver's blocks of ``W`` and of its products with
-        them (:class:`~czo.sync.latent_solver.LatentOperator`); the rest is float64.
+    dtype : precision of the iterative solver's data: the blocks of ``W`` and its products
+        (:class:`~czo.sync.latent_solver.LatentOperator`), the preconditioner's blocks and
+        the LOBPCG workspaces.  Its sums (Gram matrices, norms), the Rayleigh-Ritz problems
+        and the coarse factor are float64 whatever ``dtype``; the returned vectors too.
     """
     m = k if m is None else m
     N = n_shapes * k
@@ -177,8 +179,9 @@ def latent_eigenvectors(
         new = np.arange(k0, k)[: max(m - q, min(m, k - k0))]
         X0[:, :, q : q + len(new)] = precond.transported(new)
         rows = RowBlocks(k * shape_bounds, pool)
-        vals, X, its = lobpcg_smallest(op, X0.reshape(N, p), m, precond, rows, tol=tol * op.scale)
-    return LatentEigenvectors(vals, X.reshape(n_shapes, k, -1), m, its)
+        X0 = X0.reshape(N, p).astype(dtype, copy=False)
+        vals, X, its = lobpcg_smallest(op, X0, m, precond, rows, tol=tol * op.scale)
+    return LatentEigenvectors(vals, X.reshape(n_shapes, k, -1).astype(np.float64), m, its)
 
 
 def latent_bases(

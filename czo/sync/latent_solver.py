@@ -9,9 +9,11 @@ orthogonal, built in coefficient space, so each iteration costs one product with
 preconditioned residuals and ``O(N p^2)`` dense work, all split over row blocks with one
 BLAS thread each.  ``[X | P | H]`` and its image live in two ``(N, 3 p)`` workspaces updated
 in place (one product with the Rayleigh-Ritz coefficients each, no ``(N, p)`` temporaries:
-allocating them cost more than the products on the 2-core machine).  The blocks of ``W``
-may be kept in float32 (``dtype``): half the memory and the time of a product, the same
-eigenvectors to float32 accuracy (docs/benchmarks.md).
+allocating them cost more than the products on the 2-core machine).  The data may be kept
+in float32 (``dtype`` of the operator, its preconditioner and the start block): the blocks
+of ``W``, the preconditioner's blocks and the workspaces, with every sum over rows (Gram
+matrices, norms) taken in float64; half the memory and about half the time of an
+iteration, the same eigenvectors to float32 accuracy (docs/benchmarks.md).
 
 Preconditioner (:class:`TwoLevelPreconditioner`), additive two-level:
 ``M r = D^-1 r + P_c (P_c^T W P_c)^-1 P_c^T r``.  ``D^-1`` inverts the ``k x k`` diagonal
@@ -41,7 +43,6 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-from scipy.linalg.blas import get_blas_funcs
 from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
 from threadpoolctl import threadpool_limits
 
@@ -98,19 +99,34 @@ class RowBlocks:
         self.map(run)
 
     def gram(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-        """``A^T B``, shape ``(a, b)``, for ``A (N, a)`` and ``B (N, b)``."""
-        parts = self.map(lambda lo, hi: A[lo:hi].T @ B[lo:hi])
+        """``A^T B``, float64 ``(a, b)``, for ``A (N, a)`` and ``B (N, b)``.
+
+        float32 inputs are multiplied in float32 chunks of :data:`CHUNK_ROWS` rows whose
+        products are summed in float64, so the rounding error does not grow with ``N``."""
+
+        def part(lo: int, hi: int) -> np.ndarray:
+            if A.dtype == np.float64 and B.dtype == np.float64:
+                return A[lo:hi].T @ B[lo:hi]
+            acc = np.zeros((A.shape[1], B.shape[1]))
+            for a in range(lo, hi, self.CHUNK_ROWS):
+                b = min(a + self.CHUNK_ROWS, hi)
+                acc += A[a:b].T @ B[a:b]
+            return acc
+
+        parts = self.map(part)
         return sum(parts[1:], parts[0])
 
     def product(self, A: np.ndarray, C: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """``A C`` ``(N, c)`` for ``A (N, a)`` and ``C (a, c)``, into ``out`` (a view may do)."""
-        out = np.empty((A.shape[0], C.shape[1])) if out is None else out
+        out = np.empty((A.shape[0], C.shape[1]), dtype=A.dtype) if out is None else out
+        C = C.astype(A.dtype, copy=False)
         self.map(lambda lo, hi: np.matmul(A[lo:hi], C, out=out[lo:hi]))
         return out
 
     def transform(self, A: np.ndarray, C: np.ndarray) -> None:
         """``A[:, :c] = A[:, :a] C`` in place for ``A (N, >= max(a, c))``, ``C (a, c)``."""
         a, c = C.shape
+        C = C.astype(A.dtype, copy=False)
 
         def part(lo: int, hi: int) -> None:
             A[lo:hi, :c] = A[lo:hi, :a] @ C
@@ -122,13 +138,21 @@ class RowBlocks:
         self.map(lambda lo, hi: np.copyto(out[lo:hi], A[lo:hi]))
 
     def column_norms(self, A: np.ndarray) -> np.ndarray:
-        """Euclidean norm of every column of ``A (N, a)``."""
-        parts = self.map(lambda lo, hi: np.einsum("ij,ij->j", A[lo:hi], A[lo:hi]))
+        """Euclidean norm of every column of ``A (N, a)`` (float64, summed by chunks)."""
+
+        def part(lo: int, hi: int) -> np.ndarray:
+            acc = np.zeros(A.shape[1])
+            for a in range(lo, hi, self.CHUNK_ROWS):
+                b = min(a + self.CHUNK_ROWS, hi)
+                acc += np.einsum("ij,ij->j", A[a:b], A[a:b])
+            return acc
+
+        parts = self.map(part)
         return np.sqrt(sum(parts[1:], parts[0]))
 
     def project_out(self, H: np.ndarray, Q: np.ndarray) -> None:
         """``H -= Q (Q^T H)`` in place (``Q (N, q)`` with orthonormal columns)."""
-        coef = self.gram(Q, H)
+        coef = self.gram(Q, H).astype(H.dtype)
 
         def sub(lo: int, hi: int) -> None:
             H[lo:hi] -= Q[lo:hi] @ coef
@@ -139,11 +163,17 @@ class RowBlocks:
         self, H: np.ndarray, drop: float = 1e-10, out: np.ndarray | None = None
     ) -> np.ndarray:
         """Orthonormal basis of the columns of ``H (N, a)`` (SVQB; near-dependent ones
-        dropped), written into the first columns of ``out`` (``(N, >= a)``) if given."""
+        dropped), written into the first columns of ``out`` (``(N, >= a)``) if given.
+
+        A direction is dropped when its eigenvalue of the column-scaled Gram matrix is below
+        ``drop`` times the largest, and at least ``1000 eps`` of ``H``'s dtype: float32
+        columns that are dependent up to rounding (a block wider than the free space left
+        by ``X`` and ``P``) look independent at ``1e-10`` and would break the orthogonality
+        of the basis (a 3-shape network at ``k = 100``: 139 instead of 2.2 x 10^-3)."""
         G = self.gram(H, H)
         d = 1.0 / np.sqrt(np.maximum(np.diag(G), np.finfo(float).tiny))
         vals, vecs = np.linalg.eigh(G * d[:, None] * d[None, :])
-        keep = vals > drop * vals[-1]
+        keep = vals > max(drop, 1e3 * np.finfo(H.dtype).eps) * vals[-1]
         C = (d[:, None] * vecs[:, keep]) / np.sqrt(vals[keep])
         return self.product(H, C, None if out is None else out[:, : C.shape[1]])
 
@@ -170,8 +200,7 @@ class LatentOperator:
     Notes
     -----
     A product runs one thread per row block; block row ``i`` is ``W_ii X_i`` plus one
-    in-place BLAS ``gemm`` (``beta = 1``) per neighbour, so there is no ``(e, k, p)``
-    temporary.
+    ``(k, p)`` product per neighbour added to it, so there is no ``(e, k, p)`` temporary.
     """
 
     def __init__(
@@ -186,7 +215,6 @@ class LatentOperator:
     ) -> None:
         self.n, self.k = n_shapes, k
         self.dtype = np.dtype(dtype)
-        self._gemm = get_blas_funcs("gemm", dtype=self.dtype)
         self.rows = RowBlocks(shape_bounds, pool)
         index: dict[tuple[int, int], int] = {}
         for e in sorted({(min(i, j), max(i, j)) for i, j in fmaps}):
@@ -216,6 +244,14 @@ class LatentOperator:
         self.rows.map(gram)
         self.diag[:, np.arange(k), np.arange(k)] += indeg[:, None]
         self.scale = float(np.einsum("ijj->", self.diag)) / (n_shapes * k)
+        if self.dtype != np.float64:
+            # Voting gives some edges weights like 1e-40, which leave subnormal numbers in
+            # float32 blocks; products with them ran 10-30x slower (a 1000-shape product 0.6 s
+            # in float64, 1.8 s in float32).  Entries below eps^2 of the scale are zero at
+            # this precision.
+            floor = np.finfo(self.dtype).eps ** 2 * self.scale
+            for A in (self.blocks, self.diag):
+                A[np.abs(A) < floor] = 0
         # Per block row: (neighbour, block, transposed) of every off-diagonal block in it.
         self._row: list[list[tuple[int, int, int]]] = [[] for _ in range(n_shapes)]
         for t, (a, b) in enumerate(self.pairs.tolist()):
@@ -226,15 +262,18 @@ class LatentOperator:
         """``W X`` for ``X (N, p)``."""
         X3 = np.ascontiguousarray(X, dtype=self.dtype).reshape(self.n, self.k, -1)
         out = np.empty_like(X3)
-        gemm = self._gemm
 
         def part(lo: int, hi: int) -> None:
             np.matmul(self.diag[lo:hi], X3[lo:hi], out=out[lo:hi])
+            # One (k, p) product per neighbour into a scratch block, then added: np.matmul
+            # releases the GIL where SciPy's gemm wrapper (beta = 1, in place) held it and
+            # serialised the threads (1000 shapes, k = 100, p = 110: 0.36 -> 0.21 s float32).
+            tmp = np.empty_like(X3[0])
             for i in range(lo, hi):
-                # (W_ij X_j)^T = X_j^T W_ij^T, accumulated into out_i^T (Fortran order).
-                c = out[i].T
+                o = out[i]
                 for j, t, transposed in self._row[i]:
-                    gemm(1.0, X3[j].T, self.blocks[t].T, 1.0, c, 0, transposed, 1)
+                    np.matmul(self.blocks[t].T if transposed else self.blocks[t], X3[j], out=tmp)
+                    o += tmp
 
         self.rows.map(part)
         return out.reshape(X.shape).astype(X.dtype, copy=False)
@@ -336,7 +375,7 @@ class TwoLevelPreconditioner:
         n, k = op.n, op.k
         self.op = op
         rows = op.rows
-        self.dinv = np.empty((n, k, k))
+        self.dinv = np.empty((n, k, k), dtype=op.dtype)
 
         def invert(lo: int, hi: int) -> None:
             self.dinv[lo:hi] = np.linalg.inv(op.diag[lo:hi].astype(np.float64))
@@ -371,8 +410,10 @@ class TwoLevelPreconditioner:
         self._global = G
         T /= np.sqrt(np.bincount(cluster, minlength=nc)[cluster])[:, None, None]
         self.T, self.cluster, self.n_clusters = T, cluster, nc
+        self._T_apply = T.astype(op.dtype)  # what M R multiplies by, in the operator's dtype
         # Coarse matrix P_c^T W P_c, block (c, d) = sum of T_a^T W_ab T_b over a in c, b in d,
-        # in batches of blocks.
+        # in batches of blocks, the batches' products and sums on the threads, added in
+        # batch order (the same matrix whatever the threads).
         # Only the upper block triangle is summed, in place in the (nc k, nc k) matrix: the
         # Cholesky factorisation reads that triangle alone (block (d, c) is the transpose of
         # (c, d); symmetrising the whole matrix cost a quarter of the set-up at 1000 shapes).
@@ -382,7 +423,7 @@ class TwoLevelPreconditioner:
         by_block = Ac.reshape(nc, k, nc, k)  # a view: block (c, d) is by_block[c, :, d, :]
         Tt = T.transpose(0, 2, 1)
 
-        def accumulate(ca: np.ndarray, cb: np.ndarray, blocks: np.ndarray) -> None:
+        def pair_sums(ca: np.ndarray, cb: np.ndarray, blocks: np.ndarray):
             swap = ca > cb
             blocks[swap] = blocks[swap].transpose(0, 2, 1)
             lo_c, hi_c = np.where(swap, cb, ca), np.where(swap, ca, cb)
@@ -390,21 +431,31 @@ class TwoLevelPreconditioner:
             order = np.argsort(key, kind="stable")
             key = key[order]
             starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-            sums = np.add.reduceat(blocks[order], starts, axis=0)
-            by_block[key[starts] // nc, :, key[starts] % nc, :] += sums
+            return key[starts], np.add.reduceat(blocks[order], starts, axis=0)
 
-        for lo in range(0, n, _BATCH):
-            sl = slice(lo, lo + _BATCH)
-            c = cluster[sl]
-            accumulate(c, c, Tt[sl] @ op.diag[sl] @ T[sl])
-        for lo in range(0, len(op.pairs), _BATCH):
-            a, b = op.pairs[lo : lo + _BATCH].T
-            ca, cb = cluster[a], cluster[b]
-            block = Tt[a] @ op.blocks[lo : lo + _BATCH] @ T[b]
-            # A pair inside one cluster adds W_ab and W_ba = W_ab^T to its diagonal block.
-            inside = ca == cb
-            block[inside] += block[inside].transpose(0, 2, 1)
-            accumulate(ca, cb, block)
+        def batch(task: tuple[bool, int]):
+            diagonal, lo = task
+            with threadpool_limits(1):
+                if diagonal:
+                    sl = slice(lo, lo + _BATCH)
+                    c = cluster[sl]
+                    return pair_sums(c, c, Tt[sl] @ op.diag[sl] @ T[sl])
+                a, b = op.pairs[lo : lo + _BATCH].T
+                ca, cb = cluster[a], cluster[b]
+                block = Tt[a] @ op.blocks[lo : lo + _BATCH] @ T[b]
+                # A pair inside one cluster adds W_ab and W_ba = W_ab^T to its diagonal block.
+                inside = ca == cb
+                block[inside] += block[inside].transpose(0, 2, 1)
+                return pair_sums(ca, cb, block)
+
+        tasks = [(True, lo) for lo in range(0, n, _BATCH)]
+        tasks += [(False, lo) for lo in range(0, len(op.pairs), _BATCH)]
+        group = 2 * (len(rows.bounds) - 1)  # batches in flight: bounded memory
+        for g in range(0, len(tasks), group):
+            todo = tasks[g : g + group]
+            done = map(batch, todo) if rows.pool is None else rows.pool.map(batch, todo)
+            for key, sums in done:
+                by_block[key // nc, :, key % nc, :] += sums
         # W is positive semi-definite with its wanted eigenvalues near 0: a small shift
         # keeps the coarse factor defined without changing what it amplifies.
         Ac[np.diag_indices_from(Ac)] += 1e-8 * op.scale
@@ -421,15 +472,15 @@ class TwoLevelPreconditioner:
     def __call__(self, R: np.ndarray) -> np.ndarray:
         """``M R`` for ``R (N, a)``, split over the operator's row blocks and threads."""
         n, k, nc = self.op.n, self.op.k, self.n_clusters
-        R3 = np.ascontiguousarray(R).reshape(n, k, -1)
+        R3 = np.ascontiguousarray(R, dtype=self.dinv.dtype).reshape(n, k, -1)
         out = np.empty_like(R3)
-        rows = self.op.rows
+        rows, T = self.op.rows, self._T_apply
 
         def restrict(lo: int, hi: int) -> np.ndarray:
             np.matmul(self.dinv[lo:hi], R3[lo:hi], out=out[lo:hi])
             r = np.zeros((nc, k, R3.shape[2]))
             for i in range(lo, hi):
-                r[self.cluster[i]] += self.T[i].T @ R3[i]
+                r[self.cluster[i]] += T[i].T @ R3[i]
             return r
 
         parts = rows.map(restrict)
@@ -441,14 +492,14 @@ class TwoLevelPreconditioner:
             z[:, lo:hi] = sla.cho_solve(self.factor, r[:, lo:hi], check_finite=False)
 
         RowBlocks(cols, rows.pool).map(solve)
-        z3 = z.reshape(nc, k, -1)
+        z3 = z.reshape(nc, k, -1).astype(out.dtype)
 
         def prolong(lo: int, hi: int) -> None:
             for i in range(lo, hi):
-                out[i] += self.T[i] @ z3[self.cluster[i]]
+                out[i] += T[i] @ z3[self.cluster[i]]
 
         rows.map(prolong)
-        return out.reshape(R.shape)
+        return out.reshape(R.shape).astype(R.dtype, copy=False)
 
 
 def lobpcg_smallest(
@@ -467,7 +518,9 @@ def lobpcg_smallest(
     ----------
     op : ``X -> A X`` for ``X (N, p)``.
     X0 : ``(N, p)`` start block, ``p >= m`` (the ``p - m`` extra columns speed up the
-        convergence of the ``m``-th pair when the spectrum has no gap there).
+        convergence of the ``m``-th pair when the spectrum has no gap there).  Its dtype is
+        that of the workspaces (float32 halves their memory and the time of the dense work;
+        the Gram matrices are summed in float64 by :meth:`RowBlocks.gram`).
     m : eigenpairs that must converge.
     precond : ``R -> M R``, ``M`` symmetric positive definite, ideally close to ``A^-1``.
     rows : the row blocks the dense work is split over.
@@ -495,14 +548,14 @@ def lobpcg_smallest(
     if X.shape[1] < m:
         raise ValueError(f"start block has rank {X.shape[1]} < {m}")
     N, p = X.shape
-    S, AS = np.empty((N, 3 * p)), np.empty((N, 3 * p))
+    S, AS = np.empty((N, 3 * p), dtype=X.dtype), np.empty((N, 3 * p), dtype=X.dtype)
     rows.copy(S[:, :p], X)
     rows.copy(AS[:, :p], op(X))
     del X
     theta, V = np.linalg.eigh(_sym(rows.gram(S[:, :p], AS[:, :p])))
     rows.transform(S, V)
     rows.transform(AS, V)
-    R = np.empty((N, p))
+    R = np.empty((N, p), dtype=S.dtype)
     q = 0  # columns of P = S[:, p : p + q]
     XAP, PAP = np.zeros((p, 0)), np.zeros((0, 0))
     for it in range(maxiter):
@@ -565,13 +618,14 @@ def _residuals(
 ) -> np.ndarray:
     """``R = A X - X diag(theta)`` into ``R (N, p)``; returns its column norms ``(p,)``."""
 
-    def part(lo: int, hi: int) -> np.ndarray:
+    theta = theta.astype(R.dtype)
+
+    def part(lo: int, hi: int) -> None:
         np.multiply(X[lo:hi], theta, out=R[lo:hi])
         np.subtract(AX[lo:hi], R[lo:hi], out=R[lo:hi])
-        return np.einsum("ij,ij->j", R[lo:hi], R[lo:hi])
 
-    sq = rows.map(part)
-    return np.sqrt(sum(sq[1:], sq[0]))
+    rows.map(part)
+    return rows.column_norms(R)
 
 
 def _sym(G: np.ndarray) -> np.ndarray:
