@@ -236,7 +236,7 @@ def format_tables(report: dict, cores: int) -> str:
         )
     lines += ["", "Latent step alone (k = 100, cold start)", ""]
     lines += [
-        "| shapes | n k | blocks | iterations | seconds | CPU seconds | peak GB |",
+        "| shapes | n k | solver data | iterations | seconds | CPU seconds | peak GB |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in report["latent_only"]:

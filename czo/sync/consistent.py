@@ -99,9 +99,10 @@ halves the iterations but left one FAUST_r shape partly wrong (17.97 -> 18.53)."
 
 FLOAT32_MIN_SIZE = 50_000
 """Smallest ``n k`` at which ``latent_dtype="auto"`` solves the latent step in float32 (500
-shapes at ``k = 100``).  At 1000 generated shapes (``n k = 10^5``) float32 cut the latent
-step from 346 to ... s at the same error; at FAUST_r's ``10^4`` it would save about 14 s of
-190 and moved one borderline shape (docs/benchmarks.md)."""
+shapes at ``k = 100``).  At 1000 generated shapes (``n k = 10^5``) the latent step took
+213 s with it, 346 s in float64 (before the products with ``W`` left the GIL), error 7.07 ->
+7.12 x 10^-3; on FAUST_r (``10^4``) it moved one borderline shape, 17.97 -> 18.40
+(docs/benchmarks.md)."""
 
 
 def _positive(value: object) -> bool:
