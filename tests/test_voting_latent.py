@@ -363,6 +363,21 @@ def test_float32_solver_on_a_network_narrower_than_its_block():
     assert np.linalg.svd(vecs[:, :k].T @ X, compute_uv=False).min() > 1 - 1e-5
 
 
+def test_iterative_solver_with_a_shape_that_every_edge_weighs_zero():
+    # Voting can weigh every edge of a bad shape ~0 (1e-42): its diagonal block is ~0 (0 in
+    # float32), its inverse must stay finite and the Ritz vectors orthonormal.
+    n, k = 30, 12
+    fmaps, w = noisy_network(n, k)
+    w = {e: (1e-42 if 5 in e else x) for e, x in w.items()}
+    vals = np.linalg.eigvalsh(latent_block_matrix(fmaps, w, n, k))
+    assert vals[k - 1] < 1e-12 < 0.5 < vals[k]  # shape 5 alone gives k zero eigenvalues
+    for dtype, tol in ((np.float64, 1e-8), (np.float32, 1e-4)):
+        sol = latent_eigenvectors(fmaps, w, n, k, k + 3, dense_max=0, tol=tol, dtype=dtype)
+        X = sol.vectors.reshape(n * k, -1)
+        np.testing.assert_allclose(X.T @ X, np.eye(X.shape[1]), atol=1e-4)
+        np.testing.assert_allclose(sol.values[: k + 3], vals[: k + 3], atol=1e-3)
+
+
 def test_float32_preconditioner_and_gram_keep_float32_data_and_float64_sums():
     n, k = 30, 12
     fmaps, w = noisy_network(n, k)

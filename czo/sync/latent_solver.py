@@ -376,9 +376,18 @@ class TwoLevelPreconditioner:
         self.op = op
         rows = op.rows
         self.dinv = np.empty((n, k, k), dtype=op.dtype)
+        # A shape whose every edge voting weighs ~0 (weights like 1e-42) has a ~0 diagonal
+        # block, exactly 0 once a float32 operator flushes it: such blocks are inverted with a
+        # shift of eps times the scale, so the inverse stays finite (unshifted, it was
+        # singular in float32 and 1e42-sized in float64, where LOBPCG then returned Ritz
+        # values below the true eigenvalues).  Other blocks are inverted as they are.
+        eps = float(np.finfo(op.dtype).eps)
+        weak = np.einsum("ijj->i", op.diag) / k < np.sqrt(eps) * op.scale
 
         def invert(lo: int, hi: int) -> None:
-            self.dinv[lo:hi] = np.linalg.inv(op.diag[lo:hi].astype(np.float64))
+            D = op.diag[lo:hi].astype(np.float64)
+            D[weak[lo:hi]] += eps * op.scale * np.eye(k)
+            self.dinv[lo:hi] = np.linalg.inv(D)
 
         rows.map(invert)
         coarse = max(k, min(coarse_max, int(coarse_share * n * k)))
@@ -568,8 +577,23 @@ def lobpcg_smallest(
         for _ in range(2):
             rows.project_out(H, S[:, : p + q])
             # A second pass only where cancellation lost digits (Daniel-Gragg-Kaufman-Stewart).
-            if (rows.column_norms(H) > 0.1 * before).all():
+            after = rows.column_norms(H)
+            if (after > 0.1 * before).all():
                 break
+        # A column left with a rounding-sized part after both passes lies in span [X | P]:
+        # normalised, its noise would not be orthogonal to them (a shape weighed ~0 by every
+        # edge, solved in float32, gave duplicated Ritz vectors).  It is dropped.
+        alive = after > 1e3 * np.finfo(H.dtype).eps * before
+        if not alive.any():
+            warnings.warn(
+                f"latent eigensolver: no new search direction at iteration {it}, "
+                f"{int(active[:m].sum())} of {m} eigenpairs above the residual tolerance",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            return theta, np.ascontiguousarray(S[:, :p]), it
+        if not alive.all():
+            H = np.ascontiguousarray(H[:, alive])
         a = rows.orthonormalize(H, out=S[:, p + q :]).shape[1]
         del H
         c = p + q + a
