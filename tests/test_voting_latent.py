@@ -351,9 +351,8 @@ def test_float32_solver_on_a_network_narrower_than_its_block():
     # n k = 36 rows, p = 20 columns: [X | P | H] has 60 columns, so most new directions are
     # dependent up to float32 rounding and must be dropped, not orthonormalised.
     n, k = 3, 12
-    fmaps, w = noisy_network(n, k)  # a ring of 3 with noisy maps both ways
-    pairs = [(0, 1), (1, 2), (2, 0)]
-    fmaps = {e: fmaps.get(e, np.eye(k)) for p in pairs for e in (p, p[::-1])}
+    fmaps, _ = noisy_network(n, k)  # a ring of 3 with noisy maps both ways
+    assert len(fmaps) == 6
     w = {e: 1.0 for e in fmaps}
     vals, vecs = np.linalg.eigh(latent_block_matrix(fmaps, w, n, k))
     sol = latent_eigenvectors(fmaps, w, n, k, dense_max=0, tol=1e-5, dtype=np.float32)

@@ -181,7 +181,8 @@ def latent_eigenvectors(
         rows = RowBlocks(k * shape_bounds, pool)
         X0 = X0.reshape(N, p).astype(dtype, copy=False)
         vals, X, its = lobpcg_smallest(op, X0, m, precond, rows, tol=tol * op.scale)
-    return LatentEigenvectors(vals, X.reshape(n_shapes, k, -1).astype(np.float64), m, its)
+    X = X.reshape(n_shapes, k, -1).astype(np.float64, copy=False)
+    return LatentEigenvectors(vals, X, m, its)
 
 
 def latent_bases(

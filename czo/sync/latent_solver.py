@@ -98,23 +98,26 @@ class RowBlocks:
 
         self.map(run)
 
-    def gram(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-        """``A^T B``, float64 ``(a, b)``, for ``A (N, a)`` and ``B (N, b)``.
-
-        float32 inputs are multiplied in float32 chunks of :data:`CHUNK_ROWS` rows whose
-        products are summed in float64, so the rounding error does not grow with ``N``."""
+    def chunk_sum(self, fn: Callable[[int, int], np.ndarray]) -> np.ndarray:
+        """Sum of ``fn(lo, hi)`` over chunks of at most :data:`CHUNK_ROWS` rows, in float64
+        (so the rounding error of float32 chunks does not grow with ``N``), in block order."""
 
         def part(lo: int, hi: int) -> np.ndarray:
-            if A.dtype == np.float64 and B.dtype == np.float64:
-                return A[lo:hi].T @ B[lo:hi]
-            acc = np.zeros((A.shape[1], B.shape[1]))
-            for a in range(lo, hi, self.CHUNK_ROWS):
-                b = min(a + self.CHUNK_ROWS, hi)
-                acc += A[a:b].T @ B[a:b]
+            acc = np.array(fn(lo, min(lo + self.CHUNK_ROWS, hi)), dtype=np.float64)
+            for a in range(lo + self.CHUNK_ROWS, hi, self.CHUNK_ROWS):
+                acc += fn(a, min(a + self.CHUNK_ROWS, hi))
             return acc
 
         parts = self.map(part)
         return sum(parts[1:], parts[0])
+
+    def gram(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """``A^T B``, float64 ``(a, b)``, for ``A (N, a)`` and ``B (N, b)`` (float32 inputs
+        by chunks, :meth:`chunk_sum`)."""
+        if A.dtype == np.float64 and B.dtype == np.float64:
+            parts = self.map(lambda lo, hi: A[lo:hi].T @ B[lo:hi])
+            return sum(parts[1:], parts[0])
+        return self.chunk_sum(lambda lo, hi: A[lo:hi].T @ B[lo:hi])
 
     def product(self, A: np.ndarray, C: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """``A C`` ``(N, c)`` for ``A (N, a)`` and ``C (a, c)``, into ``out`` (a view may do)."""
@@ -138,17 +141,8 @@ class RowBlocks:
         self.map(lambda lo, hi: np.copyto(out[lo:hi], A[lo:hi]))
 
     def column_norms(self, A: np.ndarray) -> np.ndarray:
-        """Euclidean norm of every column of ``A (N, a)`` (float64, summed by chunks)."""
-
-        def part(lo: int, hi: int) -> np.ndarray:
-            acc = np.zeros(A.shape[1])
-            for a in range(lo, hi, self.CHUNK_ROWS):
-                b = min(a + self.CHUNK_ROWS, hi)
-                acc += np.einsum("ij,ij->j", A[a:b], A[a:b])
-            return acc
-
-        parts = self.map(part)
-        return np.sqrt(sum(parts[1:], parts[0]))
+        """Euclidean norm of every column of ``A (N, a)`` (float64, :meth:`chunk_sum`)."""
+        return np.sqrt(self.chunk_sum(lambda lo, hi: np.einsum("ij,ij->j", A[lo:hi], A[lo:hi])))
 
     def project_out(self, H: np.ndarray, Q: np.ndarray) -> None:
         """``H -= Q (Q^T H)`` in place (``Q (N, q)`` with orthonormal columns)."""
@@ -419,7 +413,7 @@ class TwoLevelPreconditioner:
         self._global = G
         T /= np.sqrt(np.bincount(cluster, minlength=nc)[cluster])[:, None, None]
         self.T, self.cluster, self.n_clusters = T, cluster, nc
-        self._T_apply = T.astype(op.dtype)  # what M R multiplies by, in the operator's dtype
+        self._T_apply = T.astype(op.dtype, copy=False)  # what M R multiplies by
         # Coarse matrix P_c^T W P_c, block (c, d) = sum of T_a^T W_ab T_b over a in c, b in d,
         # in batches of blocks, the batches' products and sums on the threads, added in
         # batch order (the same matrix whatever the threads).
@@ -585,13 +579,8 @@ def lobpcg_smallest(
         # edge, solved in float32, gave duplicated Ritz vectors).  It is dropped.
         alive = after > 1e3 * np.finfo(H.dtype).eps * before
         if not alive.any():
-            warnings.warn(
-                f"latent eigensolver: no new search direction at iteration {it}, "
-                f"{int(active[:m].sum())} of {m} eigenpairs above the residual tolerance",
-                RuntimeWarning,
-                stacklevel=2,
-            )
-            return theta, np.ascontiguousarray(S[:, :p]), it
+            stop = f"when no new search direction was left at iteration {it}"
+            break
         if not alive.all():
             H = np.ascontiguousarray(H[:, alive])
         a = rows.orthonormalize(H, out=S[:, p + q :]).shape[1]
@@ -620,13 +609,15 @@ def lobpcg_smallest(
         rows.transform(S[:, :c], coef)
         rows.transform(AS[:, :c], coef)
         q = Z.shape[1]
+    else:
+        it, stop = maxiter, f"after {maxiter} iterations"
     warnings.warn(
         f"latent eigensolver: {int(active[:m].sum())} of {m} eigenpairs above the residual "
-        f"tolerance after {maxiter} iterations",
+        f"tolerance {stop}",
         RuntimeWarning,
         stacklevel=2,
     )
-    return theta, np.ascontiguousarray(S[:, :p]), maxiter
+    return theta, np.ascontiguousarray(S[:, :p]), it
 
 
 def _unresolvable(theta: np.ndarray, m: int, tol: float) -> np.ndarray:
