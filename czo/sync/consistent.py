@@ -45,6 +45,7 @@ from threadpoolctl import threadpool_limits
 from czo.geometry.shape import Shape
 from czo.maps.knn import mutual_nearest_neighbors
 from czo.maps.network import MapNetwork, check_fit_inputs
+from czo.memory import keep_freed_memory
 from czo.parallel import Runner, runner_for
 from czo.sync.encode import (
     SampledBasis,
@@ -296,7 +297,8 @@ class ConsistentZoomOut:
         """Refine ``network`` (maps ``T_ij`` on the shapes' vertices) into a :class:`CZOResult`."""
         # Every step is many small products: one BLAS thread, parallelism across tasks
         # (measured: multi-threaded OpenBLAS made the small GEMMs and the eigh 10x slower).
-        with threadpool_limits(1):
+        # Each iteration frees and reallocates arrays of 100 MB and more: kept (czo.memory).
+        with threadpool_limits(1), keep_freed_memory():
             return self._fit(shapes, network)
 
     def _fit(self, shapes: Sequence[Shape], network: MapNetwork) -> CZOResult:

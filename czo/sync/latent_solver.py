@@ -276,6 +276,9 @@ class LatentOperator:
 _BATCH = 256
 """Blocks per batched product when the preconditioner is set up."""
 
+_POLAR_CHUNK = 1024
+"""Tree edges whose polar factors are computed together (bounded memory at 10^4 shapes)."""
+
 
 def _polar_rows(A: np.ndarray, rows: RowBlocks) -> np.ndarray:
     """Polar factors ``U V^T`` of a stack ``A (b, k, k)``, split over the threads of ``rows``."""
@@ -389,27 +392,30 @@ class TwoLevelPreconditioner:
         cluster, parent, order = tree_clusters(n, weights, size)
         nc = int(cluster.max()) + 1
         # T_i: the identity at the cluster's root carried down the tree, T_v = polar(C_uv T_u).
-        # G_c: the same from the root of the whole tree, one rotation per cluster (polar(A R)
-        # = polar(A) R for orthogonal R), so T_i G_c(i) is the global transport of shape i.
-        # One breadth-first level at a time, its polar factors split over the threads.
+        # G_c: the same from the root of the whole tree, one rotation per cluster, so that
+        # T_i G_c(i) is the global transport of shape i.  As polar(A R) = polar(A) R for
+        # orthogonal R, T_v = polar(C_uv) T_u: the polar factors of the tree edges come in
+        # chunks of the breadth-first order, split evenly over the threads (one level at a
+        # time, the short levels left a thread idle: 1.1 s of a 1000-shape set-up), then the
+        # products, one level of the chunk at a time (parents come before children).
         T = np.empty((n, k, k))
         G = np.empty((nc, k, k))
         T[order[0]] = G[cluster[order[0]]] = np.eye(k)
         depth = np.zeros(n, dtype=np.int64)
         for v in order[1:]:
             depth[v] = depth[parent[v]] + 1
-        level_of = depth[order]
-        for d in range(1, int(depth.max()) + 1 if n > 1 else 1):
-            level = order[level_of == d]
-            up = parent[level]
-            inner = cluster[up] == cluster[level]
-            A = np.stack([_transport(fmaps, u, v) for u, v in zip(up, level, strict=True)])
-            A = np.matmul(A, T[up])
-            A[~inner] = np.matmul(A[~inner], G[cluster[up[~inner]]])
-            Q = _polar_rows(A, rows)
-            T[level[inner]] = Q[inner]
-            T[level[~inner]] = np.eye(k)
-            G[cluster[level[~inner]]] = Q[~inner]
+        for lo in range(1, n, _POLAR_CHUNK):
+            chunk = order[lo : lo + _POLAR_CHUNK]
+            P = _polar_rows(np.stack([_transport(fmaps, parent[v], v) for v in chunk]), rows)
+            for d in np.unique(depth[chunk]):
+                at = depth[chunk] == d
+                level, up = chunk[at], parent[chunk[at]]
+                inner = cluster[up] == cluster[level]
+                Q = np.matmul(P[at], T[up])
+                Q[~inner] = np.matmul(Q[~inner], G[cluster[up[~inner]]])
+                T[level[inner]] = Q[inner]
+                T[level[~inner]] = np.eye(k)
+                G[cluster[level[~inner]]] = Q[~inner]
         self._global = G
         T /= np.sqrt(np.bincount(cluster, minlength=nc)[cluster])[:, None, None]
         self.T, self.cluster, self.n_clusters = T, cluster, nc
