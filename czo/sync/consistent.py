@@ -182,6 +182,12 @@ class ConsistentZoomOut:
         the cluster once; :mod:`czo.cluster`).  The maps do not depend on it.
     progress : optional wrapper ``progress(iterable)`` (e.g. ``tqdm``) over the dimensions.
 
+    Notes
+    -----
+    While :meth:`fit` runs, memory it frees stays in the process for its next iterations
+    (:func:`czo.memory.keep_freed_memory`, glibc only; ``CZO_KEEP_FREED_MEMORY=0`` turns it
+    off): the resident memory stays at its peak until the fit returns.
+
     Examples
     --------
     >>> from czo.datasets.synthetic import make_collection  # doctest: +SKIP
