@@ -13,26 +13,29 @@ thread come from the heap) and ``M_TRIM_THRESHOLD`` to its largest value (the he
 shrunk), then restores glibc's defaults and returns the kept memory (``malloc_trim``) on
 exit.  Allocations of worker threads above 64 MiB still use ``mmap``.  The process's
 resident memory then stays at its peak until the end of the block; the peak itself is
-measured in docs/benchmarks.md.  ``CZO_KEEP_FREED_MEMORY=0`` turns it off; elsewhere than
-glibc it does nothing.
+measured in docs/benchmarks.md.  ``CZO_KEEP_FREED_MEMORY=0`` turns it off; it also does
+nothing elsewhere than glibc, and where the environment already sets glibc's ``malloc``
+(``GLIBC_TUNABLES`` with ``glibc.malloc.*``, or a ``MALLOC_*_`` variable), which it would
+otherwise override.
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import os
 import platform
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["keep_freed_memory"]
+__all__ = ["keep_freed_memory", "malloc_set_by_environment"]
 
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_MAX = -4
-# glibc's defaults, restored on exit (setting either one also fixes the mmap threshold,
-# which glibc otherwise raises as mmapped blocks are freed, at its default of 128 KiB).
+# glibc's defaults, restored on exit.  Setting either one also fixes the mmap threshold
+# where it stands (glibc otherwise raises it as mmapped blocks are freed).
 _DEFAULT_TRIM_THRESHOLD = 128 * 1024
 _DEFAULT_MMAP_MAX = 65536
 _INT_MAX = 2**31 - 1
@@ -41,6 +44,7 @@ _lock = threading.Lock()
 _depth = 0
 
 
+@functools.cache
 def _glibc() -> ctypes.CDLL | None:
     """glibc, or ``None`` where the C library is another one or cannot be loaded."""
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
@@ -51,8 +55,24 @@ def _glibc() -> ctypes.CDLL | None:
         return None
 
 
+_MALLOC_VARIABLES = (
+    "MALLOC_MMAP_MAX_",
+    "MALLOC_MMAP_THRESHOLD_",
+    "MALLOC_TRIM_THRESHOLD_",
+    "MALLOC_TOP_PAD_",
+    "MALLOC_ARENA_MAX",
+)
+
+
+def malloc_set_by_environment() -> bool:
+    """Whether the environment configures glibc's ``malloc`` (then it is left alone)."""
+    tunables = os.environ.get("GLIBC_TUNABLES", "")
+    return "glibc.malloc." in tunables or any(v in os.environ for v in _MALLOC_VARIABLES)
+
+
 def _enabled() -> bool:
-    return os.environ.get("CZO_KEEP_FREED_MEMORY", "1").strip().lower() not in ("0", "false", "no")
+    off = os.environ.get("CZO_KEEP_FREED_MEMORY", "1").strip().lower() in ("0", "false", "no")
+    return not off and not malloc_set_by_environment()
 
 
 @contextmanager
@@ -61,7 +81,8 @@ def keep_freed_memory() -> Iterator[bool]:
 
     Nested blocks (and blocks in several threads) share one setting: glibc's defaults come
     back when the outermost block ends.  Yields whether the setting is in force (``False``
-    without glibc or with ``CZO_KEEP_FREED_MEMORY=0``).
+    without glibc, with ``CZO_KEEP_FREED_MEMORY=0`` or where the environment sets
+    ``malloc``).
     """
     global _depth
     libc = _glibc() if _enabled() else None

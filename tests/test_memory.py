@@ -7,9 +7,12 @@ import os
 import numpy as np
 import pytest
 
-from czo.memory import _glibc, keep_freed_memory
+from czo.memory import _glibc, keep_freed_memory, malloc_set_by_environment
 
-pytestmark = pytest.mark.skipif(_glibc() is None, reason="glibc's malloc only")
+pytestmark = [
+    pytest.mark.skipif(_glibc() is None, reason="glibc's malloc only"),
+    pytest.mark.skipif(malloc_set_by_environment(), reason="malloc set by the environment"),
+]
 
 _MB = 1 << 20
 _SIZE = 256 * _MB  # far above glibc's largest mmap threshold (32 MiB)
@@ -56,6 +59,13 @@ def test_nested_blocks_restore_the_defaults_when_the_outermost_ends():
 
 def test_switched_off_by_the_environment(monkeypatch):
     monkeypatch.setenv("CZO_KEEP_FREED_MEMORY", "0")
+    with keep_freed_memory() as kept:
+        assert not kept
+        assert _freed_share() > 0.9
+
+
+def test_left_alone_where_the_environment_sets_malloc(monkeypatch):
+    monkeypatch.setenv("GLIBC_TUNABLES", "glibc.malloc.trim_threshold=1048576")
     with keep_freed_memory() as kept:
         assert not kept
         assert _freed_share() > 0.9
