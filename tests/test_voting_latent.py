@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy.stats import ortho_group
 
+import czo.sync.latent_solver as latent_solver
 from czo.sync.latent import (
     canonicalize,
     cclb,
@@ -185,6 +186,36 @@ def test_coarse_matrix_is_the_galerkin_product_and_its_size_follows_the_share():
     L = np.tril(factor) if lower else np.triu(factor).T
     shift = 1e-8 * op.scale * np.eye(nc * k)
     np.testing.assert_allclose(L @ L.T - shift, P.T @ W @ P, atol=1e-9 * np.abs(W).max())
+
+
+def _polar(A):
+    U, _, Vt = np.linalg.svd(A)
+    return U @ Vt
+
+
+@pytest.mark.parametrize("chunk", [4, 1024])
+def test_transports_are_polar_factors_carried_down_the_spanning_tree(monkeypatch, chunk):
+    # T_v = polar(C_uv T_u) with T = I at each cluster's root, and T_v G_c(v) = the transport
+    # from the root of the whole tree, whether the polar factors come in one chunk or in
+    # chunks of 4 shapes (parents in the same chunk as their children and in earlier ones).
+    n, k = 30, 12
+    fmaps, w = noisy_network(n, k)
+    monkeypatch.setattr(latent_solver, "_POLAR_CHUNK", chunk)
+    op = LatentOperator(fmaps, w, n, k, np.array([0, n]))
+    M = TwoLevelPreconditioner(op, fmaps, w, coarse_max=5 * k, coarse_share=1.0)
+    cluster, parent, order = tree_clusters(n, w, 6)  # the preconditioner's clusters
+    np.testing.assert_array_equal(M.cluster, cluster)
+    local, whole = np.empty((n, k, k)), np.empty((n, k, k))
+    local[order[0]] = whole[order[0]] = np.eye(k)
+    for v in order[1:]:
+        u = parent[v]
+        C = fmaps[(u, v)] if (u, v) in fmaps else fmaps[(v, u)].T
+        whole[v] = _polar(C @ whole[u])
+        local[v] = _polar(C @ local[u]) if cluster[u] == cluster[v] else np.eye(k)
+    size = np.bincount(cluster)[cluster][:, None, None]
+    np.testing.assert_allclose(M.T * np.sqrt(size), local, atol=1e-10)
+    carried = np.matmul(M.T * np.sqrt(size), M._global[cluster])
+    np.testing.assert_allclose(carried, whole, atol=1e-10)
 
 
 def test_lobpcg_stops_at_a_cluster_that_the_cut_splits():
