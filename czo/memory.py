@@ -14,9 +14,9 @@ shrunk), then restores glibc's defaults and returns the kept memory (``malloc_tr
 exit.  Allocations of worker threads above 64 MiB still use ``mmap``.  The process's
 resident memory then stays at its peak until the end of the block; the peak itself is
 measured in docs/benchmarks.md.  ``CZO_KEEP_FREED_MEMORY=0`` turns it off; it also does
-nothing elsewhere than glibc, and where the environment already sets glibc's ``malloc``
-(``GLIBC_TUNABLES`` with ``glibc.malloc.*``, or a ``MALLOC_*_`` variable), which it would
-otherwise override.
+nothing elsewhere than glibc, and where the process started with glibc's ``malloc`` set by
+its environment (``GLIBC_TUNABLES`` with ``glibc.malloc.*``, or a ``MALLOC_*_`` variable),
+which it would otherwise override.
 """
 
 from __future__ import annotations
@@ -64,10 +64,25 @@ _MALLOC_VARIABLES = (
 )
 
 
+@functools.cache
+def _startup_environment() -> dict[str, str]:
+    """The environment this process started with, which is what glibc read (Dask, for one,
+    sets ``MALLOC_TRIM_THRESHOLD_`` in ``os.environ`` later, for its worker processes)."""
+    try:
+        with open("/proc/self/environ", "rb") as f:
+            items = f.read().split(b"\0")
+    except OSError:
+        return dict(os.environ)
+    pairs = (item.partition(b"=") for item in items)
+    return {k.decode(errors="replace"): v.decode(errors="replace") for k, sep, v in pairs if sep}
+
+
 def malloc_set_by_environment() -> bool:
-    """Whether the environment configures glibc's ``malloc`` (then it is left alone)."""
-    tunables = os.environ.get("GLIBC_TUNABLES", "")
-    return "glibc.malloc." in tunables or any(v in os.environ for v in _MALLOC_VARIABLES)
+    """Whether this process started with glibc's ``malloc`` configured by its environment
+    (then it is left alone)."""
+    env = _startup_environment()
+    tunables = env.get("GLIBC_TUNABLES", "")
+    return "glibc.malloc." in tunables or any(v in env for v in _MALLOC_VARIABLES)
 
 
 def _enabled() -> bool:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -64,8 +66,19 @@ def test_switched_off_by_the_environment(monkeypatch):
         assert _freed_share() > 0.9
 
 
-def test_left_alone_where_the_environment_sets_malloc(monkeypatch):
-    monkeypatch.setenv("GLIBC_TUNABLES", "glibc.malloc.trim_threshold=1048576")
+def test_left_alone_where_the_process_started_with_malloc_set(monkeypatch):
+    # glibc reads its settings when the process starts: a variable set later (as Dask does
+    # for its workers) changes nothing here, one set at the start is left in force.
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
     with keep_freed_memory() as kept:
-        assert not kept
-        assert _freed_share() > 0.9
+        assert kept
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_")
+    code = (
+        "from czo.memory import keep_freed_memory\n"
+        "with keep_freed_memory() as kept:\n"
+        "    print(kept)"
+    )
+    env = dict(os.environ, GLIBC_TUNABLES="glibc.malloc.trim_threshold=1048576")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"

@@ -11,6 +11,7 @@ from czo.sync.latent import (
     latent_bases,
     latent_block_matrix,
     latent_eigenvectors,
+    orthonormalize_bases,
     orthonormalize_columns,
 )
 from czo.sync.latent_solver import (
@@ -334,6 +335,17 @@ def test_orthonormalize_columns_is_the_nearest_orthonormal_matrix():
     R = np.linalg.qr(rng.standard_normal((9, 9)))[0]
     np.testing.assert_allclose(orthonormalize_columns(Y @ R), Q @ R, atol=1e-12)
     np.testing.assert_allclose(orthonormalize_columns(Q), Q, atol=1e-12)
+
+
+def test_orthonormalize_bases_on_threads_is_the_per_shape_polar_factor_in_order():
+    rng = np.random.default_rng(5)
+    Ys = [rng.standard_normal((12, m)) for m in (9, 9, 12, 3, 9, 7, 9)]
+    one = [orthonormalize_columns(Y) for Y in Ys]
+    for threads in (1, 2, 3, 10):
+        got = orthonormalize_bases(Ys, n_threads=threads)
+        assert len(got) == len(Ys)
+        for a, b in zip(got, one, strict=True):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_row_block_products_in_place_match_numpy(monkeypatch):

@@ -63,7 +63,7 @@ from czo.sync.latent import (
     LatentEigenvectors,
     canonicalize,
     latent_eigenvectors,
-    orthonormalize_columns,
+    orthonormalize_bases,
 )
 from czo.sync.result import CZOResult, IterationRecord
 from czo.sync.voting import three_cycles, voting_weights
@@ -462,7 +462,7 @@ class ConsistentZoomOut:
         r.Ys, r.latent = self._latent_bases(fmaps, weights, shapes, k, r.latent, consistent, tol)
         del fmaps
         if self.orthonormalize:
-            r.Ys = [orthonormalize_columns(Y) for Y in r.Ys]
+            r.Ys = orthonormalize_bases(r.Ys)
         watch.lap("cclb")
         # Weights are computed on the functional edges (j, i); recorded point-wise.
         r.weights = {(i, j): w for (j, i), w in weights.items()}
