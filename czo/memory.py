@@ -5,13 +5,14 @@ glibc serves each allocation above its mmap threshold (at most 32 MiB) with a fr
 reallocates arrays of 100 MB and more at every iteration (the latent solver's blocks and
 workspaces).  Where the kernel's free pages go back to a hypervisor (virtual machines with
 free page reporting, such as the 2-core machine of docs/benchmarks.md), touching such an
-array again costs about 7 s per GB: a 1000-shape latent solve took 17.2-18.0 s with it
-and 10.6-11.0 s with freed memory kept (docs/benchmarks.md, "Latent solver, session 8").
+array again costs about 7 s per GB: a 1000-shape latent solve took 17.2-18.0 s with glibc's
+defaults and 10.6-11.0 s with freed memory kept (docs/benchmarks.md, "Latent solver,
+session 8").
 
 :func:`keep_freed_memory` sets glibc's ``M_MMAP_MAX`` to 0 (allocations from the main
-thread come from the heap) and ``M_TRIM_THRESHOLD`` to its largest value (the heap is not
-shrunk), then restores glibc's defaults and returns the kept memory (``malloc_trim``) on
-exit.  Allocations of worker threads above 64 MiB still use ``mmap``.  The process's
+thread come from the heap) and ``M_TRIM_THRESHOLD`` to its largest value, 2 GiB (the heap
+is not shrunk while less than that is free at its top), then restores glibc's defaults and
+returns the kept memory (``malloc_trim``) on exit.  Allocations of worker threads above 64 MiB still use ``mmap``.  The process's
 resident memory then stays at its peak until the end of the block; the peak itself is
 measured in docs/benchmarks.md.  ``CZO_KEEP_FREED_MEMORY=0`` turns it off; it also does
 nothing elsewhere than glibc, and where the process started with glibc's ``malloc`` set by
@@ -96,8 +97,8 @@ def keep_freed_memory() -> Iterator[bool]:
 
     Nested blocks (and blocks in several threads) share one setting: glibc's defaults come
     back when the outermost block ends.  Yields whether the setting is in force (``False``
-    without glibc, with ``CZO_KEEP_FREED_MEMORY=0`` or where the environment sets
-    ``malloc``).
+    without glibc, with ``CZO_KEEP_FREED_MEMORY=0`` or in a process started with ``malloc``
+    set by its environment).
     """
     global _depth
     libc = _glibc() if _enabled() else None
