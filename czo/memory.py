@@ -12,12 +12,13 @@ session 8").
 :func:`keep_freed_memory` sets glibc's ``M_MMAP_MAX`` to 0 (allocations from the main
 thread come from the heap) and ``M_TRIM_THRESHOLD`` to its largest value, 2 GiB (the heap
 is not shrunk while less than that is free at its top), then restores glibc's defaults and
-returns the kept memory (``malloc_trim``) on exit.  Allocations of worker threads above 64 MiB still use ``mmap``.  The process's
-resident memory then stays at its peak until the end of the block; the peak itself is
-measured in docs/benchmarks.md.  ``CZO_KEEP_FREED_MEMORY=0`` turns it off; it also does
-nothing elsewhere than glibc, and where the process started with glibc's ``malloc`` set by
-its environment (``GLIBC_TUNABLES`` with ``glibc.malloc.*``, or a ``MALLOC_*_`` variable),
-which it would otherwise override.
+returns the kept memory (``malloc_trim``) on exit.  Allocations of worker threads above
+64 MiB still use ``mmap``.  The process's resident memory then stays at its peak until the
+end of the block; the peak itself is measured in docs/benchmarks.md.
+
+``CZO_KEEP_FREED_MEMORY=0`` turns it off.  It also does nothing elsewhere than glibc, and in
+a process that started with glibc's ``malloc`` set by its environment (``GLIBC_TUNABLES``
+with ``glibc.malloc.*``, or a ``MALLOC_*_`` variable), which it would otherwise override.
 """
 
 from __future__ import annotations
