@@ -5,13 +5,13 @@ import pytest
 from scipy.stats import ortho_group
 
 import czo.sync.latent_solver as latent_solver
+from czo.parallel import run_tasks
 from czo.sync.latent import (
     canonicalize,
     cclb,
     latent_bases,
     latent_block_matrix,
     latent_eigenvectors,
-    orthonormalize_bases,
     orthonormalize_columns,
 )
 from czo.sync.latent_solver import (
@@ -337,15 +337,17 @@ def test_orthonormalize_columns_is_the_nearest_orthonormal_matrix():
     np.testing.assert_allclose(orthonormalize_columns(Q), Q, atol=1e-12)
 
 
-def test_orthonormalize_bases_on_threads_is_the_per_shape_polar_factor_in_order():
+def test_polar_factors_on_threads_are_the_per_shape_ones_in_order():
+    # CZO-iso orthonormalises the latent bases with run_tasks over a thread pool.
     rng = np.random.default_rng(5)
     Ys = [rng.standard_normal((12, m)) for m in (9, 9, 12, 3, 9, 7, 9)]
     one = [orthonormalize_columns(Y) for Y in Ys]
-    for threads in (1, 2, 3, 10):
-        got = orthonormalize_bases(Ys, n_threads=threads)
-        assert len(got) == len(Ys)
-        for a, b in zip(got, one, strict=True):
-            np.testing.assert_array_equal(a, b)
+    with ThreadPoolExecutor(3) as three, ThreadPoolExecutor(10) as ten:
+        for executor in (None, three, ten):
+            got = run_tasks(orthonormalize_columns, Ys, executor)
+            assert len(got) == len(Ys)
+            for a, b in zip(got, one, strict=True):
+                np.testing.assert_array_equal(a, b)
 
 
 def test_row_block_products_in_place_match_numpy(monkeypatch):

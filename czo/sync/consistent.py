@@ -46,7 +46,7 @@ from czo.geometry.shape import Shape
 from czo.maps.knn import mutual_nearest_neighbors
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.memory import keep_freed_memory
-from czo.parallel import Runner, runner_for
+from czo.parallel import Runner, run_tasks, runner_for
 from czo.sync.encode import (
     SampledBasis,
     SampleFactor,
@@ -63,7 +63,7 @@ from czo.sync.latent import (
     LatentEigenvectors,
     canonicalize,
     latent_eigenvectors,
-    orthonormalize_bases,
+    orthonormalize_columns,
 )
 from czo.sync.result import CZOResult, IterationRecord
 from czo.sync.voting import three_cycles, voting_weights
@@ -462,7 +462,9 @@ class ConsistentZoomOut:
         r.Ys, r.latent = self._latent_bases(fmaps, weights, shapes, k, r.latent, consistent, tol)
         del fmaps
         if self.orthonormalize:
-            r.Ys = orthonormalize_bases(r.Ys)
+            # On the threads: one polar factor per shape, 1.1 s per iteration on one thread at
+            # 1000 shapes and k = 100.
+            r.Ys = run_tasks(orthonormalize_columns, r.Ys)
         watch.lap("cclb")
         # Weights are computed on the functional edges (j, i); recorded point-wise.
         r.weights = {(i, j): w for (j, i), w in weights.items()}

@@ -47,7 +47,6 @@ __all__ = [
     "canonicalize",
     "cclb",
     "orthonormalize_columns",
-    "orthonormalize_bases",
 ]
 
 
@@ -281,18 +280,3 @@ def orthonormalize_columns(Y: np.ndarray) -> np.ndarray:
     """
     U, _, Vt = np.linalg.svd(Y, full_matrices=False)
     return U @ Vt
-
-
-def orthonormalize_bases(
-    Ys: Sequence[np.ndarray], n_threads: int | None = None
-) -> list[np.ndarray]:
-    """:func:`orthonormalize_columns` of every ``Y_i`` ``(k, m)``, shapes split over
-    ``n_threads`` threads (default: the cores).  The same matrices as one call per shape in
-    turn; at 1000 shapes and ``k = 100`` one thread took 1.1 s per iteration."""
-    threads = min(n_threads or n_cores(), len(Ys))
-    if threads <= 1:
-        return [orthonormalize_columns(Y) for Y in Ys]
-    parts = np.array_split(np.arange(len(Ys)), threads)
-    with ThreadPoolExecutor(threads) as pool, threadpool_limits(1):
-        done = pool.map(lambda idx: [orthonormalize_columns(Ys[i]) for i in idx], parts)
-        return [Q for part in done for Q in part]
