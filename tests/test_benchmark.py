@@ -67,6 +67,22 @@ def test_unknown_init_and_collection(dataset):
         run_benchmark(
             dataset, BenchmarkConfig(init="noisy", methods=["zoomout"], collections=["x"])
         )
+    for bad in ("landmarks:5/0", "landmarks:5/x", "landmarks:0", "landmarks:5/"):
+        with pytest.raises(ValueError, match="unknown --init"):
+            run_benchmark(dataset, BenchmarkConfig(init=bad, methods=["zoomout"], k_final=40))
+
+
+def test_landmarks_on_some_shapes(dataset):
+    # landmarks:4/2: landmarks on shapes 0 and 4 (evenly spaced), automatic maps elsewhere;
+    # the two landmark edges are fixed, the report says how the others were chosen.
+    config = BenchmarkConfig(
+        init="landmarks:4/2", methods=[], k_final=40, max_gt_points=200, n_cycles=5
+    )
+    (coll,) = run_benchmark(dataset, config)["collections"].values()
+    assert coll["n_edges"] == 20
+    assert coll["init_choice"]["hypotheses"]["landmarks"] == 2
+    assert sum(coll["init_choice"]["hypotheses"].values()) == 20
+    assert coll["methods"]["initial"]["error"] < 0.1
 
 
 def test_vertex_subset_estimates_bijectivity_and_cycles(dataset):

@@ -364,6 +364,39 @@ def test_landmark_initialisation(coll, data, tmp_path):
     assert err < 0.05, err
 
 
+def test_landmarks_on_some_shapes_with_auto(coll, data, tmp_path):
+    # Landmark files for two of the shapes: with --auto the other edges get automatic maps;
+    # without it the missing file is an error that names the shape and the way out.
+    root = data[0]
+    landmarks = tmp_path / "some_landmarks"
+    landmarks.mkdir()
+    for name in coll.names[:2]:
+        lines = (root / "corres" / f"{name}.vts").read_text().splitlines()[:10]
+        (landmarks / f"{name}.vts").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "some.npz"
+    common = ("--landmark-base", 1, "--k", SCHEDULE, "--samples", SAMPLES, "--quiet")
+    proc = run_czo(
+        "sync", root / "meshes_old", "--landmarks", landmarks, "--auto", *common, "--out", out
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert f"landmarks on 2 of {N_OLD} shapes, auto on the other edges" in proc.stdout
+    assert "landmarks 2" in proc.stdout  # the two landmark edges, in the hypothesis counts
+    result, meta = read_result(out)
+    assert meta.info["init"] == "landmarks+auto"
+    assert meta.info["auto_hypotheses"]["landmarks"] == 2
+    err = np.mean([mean_error(coll, i, j, result.p2p(i, j)) for i, j in meta.edges])
+    assert err < 0.05, err
+    bad = tmp_path / "bad.npz"
+    missing = run_czo("sync", root / "meshes_old", "--landmarks", landmarks, *common, "--out", bad)
+    assert_clean_error(missing, coll.names[2], "--auto")
+    both = run_czo(
+        "sync", root / "meshes_old", "--maps", root / "maps_old", "--map-base", 1, "--auto",
+        "--out", bad,
+    )  # fmt: skip
+    assert_clean_error(both, "--maps", "--auto")
+    assert not bad.exists()
+
+
 def test_zoomout_result(coll, data, tmp_path):
     root = data[0]
     out = tmp_path / "zo.npz"

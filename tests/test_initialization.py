@@ -238,6 +238,40 @@ def test_init_network_matches_its_parts(coll, bases):
     np.testing.assert_array_equal(rigid[(0, 1)], inv)
 
 
+def test_landmarks_on_some_shapes_fix_their_edges_and_leave_the_rest_automatic(coll, bases):
+    # Shapes 0 and 1 have landmarks, shape 2 has none: the edges between 0 and 1 get exactly
+    # the landmark maps (their only candidate), every edge touching 2 the automatic
+    # hypotheses of the same problem, and the network chooses among them.
+    edges = complete_graph(3)
+    lms = five_landmarks(coll)
+    partial = [lms[0], lms[1], None]
+    auto = automatic_init(coll.meshes, bases, edges, landmarks=partial)
+    plain = automatic_init(coll.meshes, bases, edges)
+    for i, j in [(0, 1), (1, 0)]:
+        expected = init_from_landmarks(
+            coll.meshes[i], coll.meshes[j], bases[i], bases[j], lms[i], lms[j]
+        )
+        assert auto.names[(i, j)] == ("landmarks",) and auto.choice[(i, j)] == 0
+        np.testing.assert_array_equal(auto.maps[(i, j)], expected)
+        assert auto.costs[(i, j)].shape == (1,) and np.isfinite(auto.costs[(i, j)]).all()
+    for e in [e for e in edges if 2 in e]:
+        assert auto.names[e] == ("fmap", "transpose")
+        for got, ref in zip(auto.candidates[e], plain.candidates[e], strict=True):
+            np.testing.assert_array_equal(got, ref)
+        np.testing.assert_array_equal(auto.costs[e], plain.costs[e])
+    assert auto.chosen_counts()["landmarks"] == 2
+    assert sum(auto.chosen_counts().values()) == len(edges)
+    for i, j in edges:
+        assert mean_error(coll, i, j, auto.maps[(i, j)]) < 0.04
+    via_network = init_network(coll.meshes, bases, edges, "landmarks", partial)
+    for e in edges:
+        np.testing.assert_array_equal(via_network[e], auto.maps[e])
+    with pytest.raises(ValueError, match="no shape has landmarks"):
+        init_network(coll.meshes, bases, edges, "landmarks", [None, None, None])
+    with pytest.raises(ValueError, match="differ in length"):
+        init_network(coll.meshes, bases, edges, "landmarks", [lms[0], lms[1][:4], None])
+
+
 def test_init_network_checks_inputs(coll, bases):
     with pytest.raises(ValueError, match="method"):
         init_network(coll.meshes, bases, [(0, 1)], method="bim")

@@ -46,7 +46,8 @@ def add_bench_arguments(p) -> None:
     p.add_argument(
         "--init",
         required=True,
-        help="an [init_maps.NAME] set of the dataset, 'auto' or 'landmarks:L'",
+        help="an [init_maps.NAME] set of the dataset, 'auto', 'landmarks:L' or 'landmarks:L/S' "
+        "(L landmarks on S evenly spaced shapes per collection, automatic maps elsewhere)",
     )
     add_hypotheses_option(p)
     p.add_argument(

@@ -42,6 +42,8 @@ def cmd_sync(args: argparse.Namespace) -> int:
     schedule = parse_schedule(args.k)
     if args.method not in SYNC_METHODS:
         raise CLIError(f"unknown method {args.method!r}; use one of {', '.join(SYNC_METHODS)}")
+    if args.maps is not None and args.auto:
+        raise CLIError("--maps and --auto exclude each other (--auto combines with --landmarks)")
     if args.maps is not None and args.map_base is None:
         raise CLIError("--maps needs --map-base 0 or 1 (the index base of the map files)")
     if args.maps is not None and args.topology is not None:
@@ -102,10 +104,13 @@ def _sync(
     # Input files and the network are checked before the bases, so bad input fails fast.
     maps = read_map_folder(args.maps, meshes, args.map_base) if init == "maps" else None
     landmarks = (
-        read_landmark_folder(args.landmarks, names, nv, args.landmark_base)
+        read_landmark_folder(args.landmarks, names, nv, args.landmark_base, missing_ok=args.auto)
         if init == "landmarks"
         else None
     )
+    # Landmarks on some shapes only: automatic maps for the others, chosen by the network
+    # with the landmark maps fixed (czo.initial_maps.network.automatic_init).
+    partial = landmarks is not None and any(lm is None for lm in landmarks)
     network = MapNetwork.from_shapes(meshes, maps) if maps is not None else None
     if init != "auto":
         watch.lap("read")
@@ -126,9 +131,14 @@ def _sync(
     auto = None
     if network is None:
         edges = parse_topology(args.topology or "complete", names, bases)
-        if init == "auto":
+        if init == "auto" or partial:
             auto = automatic_init(
-                meshes, bases, edges, executor=executor, hypotheses=args.hypotheses
+                meshes,
+                bases,
+                edges,
+                executor=executor,
+                hypotheses=args.hypotheses,
+                landmarks=landmarks if partial else None,
             )
             maps = auto.maps
         else:
@@ -158,7 +168,7 @@ def _sync(
     info = {
         "command": "czo " + " ".join(args.argv),
         "mesh_dir": str(Path(args.mesh_dir).resolve()),
-        "init": init,
+        "init": "landmarks+auto" if partial else init,
         "maps": str(Path(args.maps).resolve()) if args.maps else None,
         "map_base": args.map_base,
         "landmarks": str(Path(args.landmarks).resolve()) if args.landmarks else None,
@@ -191,11 +201,16 @@ def _sync(
 
     n_v = np.array(nv)
     shown = f"{names[0]} ... {names[-1]}" if len(names) > 2 else ", ".join(names)
-    where = (
-        f"map files in {args.maps}"
-        if init == "maps"
-        else f"{init} on {args.topology or 'complete'}"
-    )
+    if init == "maps":
+        where = f"map files in {args.maps}"
+    elif partial:
+        n_marked = sum(lm is not None for lm in landmarks)
+        where = (
+            f"landmarks on {n_marked} of {len(names)} shapes, auto on the other edges, "
+            f"on {args.topology or 'complete'}"
+        )
+    else:
+        where = f"{init} on {args.topology or 'complete'}"
     k0, k1, st = schedule
     print(f"czo sync: {len(names)} shapes ({shown}), {n_v.min()}-{n_v.max()} vertices")
     print(f"network: {len(network.edges)} directed edges, initial maps: {where}")
@@ -256,14 +271,20 @@ def register(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="initial maps: --maps DIR (files {source}_{target}.map|.npy: one line per source\n"
         "vertex, its image on the target), --landmarks DIR (one {name}.vts per shape, line l =\n"
-        "landmark l) or --auto (WKS descriptors, the default).",
+        "landmark l) or --auto (WKS descriptors, the default). --landmarks DIR --auto: landmark\n"
+        "maps between shapes with a landmark file, automatic maps on every other edge.",
     )
     p.add_argument("mesh_dir", metavar="MESH_DIR", help="folder of OFF/OBJ/PLY meshes")
     p.add_argument("--out", "-o", required=True, metavar="RESULT", help="result file (.npz)")
     init = p.add_mutually_exclusive_group()
     init.add_argument("--maps", metavar="DIR", help="folder of initial map files")
     init.add_argument("--landmarks", metavar="DIR", help="folder of {name}.vts landmark files")
-    init.add_argument("--auto", action="store_true", help="automatic WKS initial maps (default)")
+    p.add_argument(
+        "--auto",
+        action="store_true",
+        help="automatic WKS initial maps (the default); with --landmarks, for the shapes "
+        "that have no landmark file",
+    )
     p.add_argument("--map-base", type=int, choices=(0, 1), help="index base of the map files")
     p.add_argument(
         "--landmark-base", type=int, choices=(0, 1), default=0, help="base of landmark ids (0)"

@@ -17,8 +17,8 @@ dataset's test pairs (or on every input edge when the dataset names none):
 * ``quality``: the ground-truth-free quality signal (:mod:`czo.evaluation.quality`) of
   every method's maps on the test pairs against their true errors (Spearman rank
   correlation, flag rates, per-pair lists), with ground truth;
-* ``init_choice``: with ``init="auto"``, how many edges took each hypothesis and how many
-  the network overruled (:mod:`czo.initial_maps.hypotheses`).
+* ``init_choice``: with ``init="auto"`` (or ``"landmarks:L/S"``), how many edges took each
+  hypothesis and how many the network overruled (:mod:`czo.initial_maps.hypotheses`).
 
 Only the shapes joined to the test pairs by initial maps are refined: a shape without any
 map is left out (it would be an isolated node of the network), and test pairs that no chain
@@ -44,6 +44,7 @@ from czo.errors import DatasetError
 from czo.evaluation.evaluate import Evaluation, GroundTruth, evaluate
 from czo.evaluation.quality import benchmark_quality
 from czo.geometry.shape import Shape, prepare_shapes
+from czo.initial_maps.features import DEFAULT_K
 from czo.initial_maps.hypotheses import DEFAULT_HYPOTHESES
 from czo.maps.network import MapNetwork
 from czo.maps.result import InputMaps, MapResult
@@ -64,8 +65,11 @@ class BenchmarkConfig:
 
     Attributes
     ----------
-    init : a ``[init_maps.NAME]`` set of the dataset, ``"auto"`` (WKS functional maps) or
-        ``"landmarks:L"`` (from ``L`` ground-truth landmarks, evaluated on the others).
+    init : a ``[init_maps.NAME]`` set of the dataset, ``"auto"`` (WKS functional maps),
+        ``"landmarks:L"`` (from ``L`` ground-truth landmarks, evaluated on the others) or
+        ``"landmarks:L/S"`` (those landmarks on ``S`` shapes of each collection, evenly spaced
+        in name order, automatic maps for the others:
+        :func:`czo.initial_maps.network.automatic_init`).
     methods : names known to :func:`czo.methods.make_method`.
     collections : restrict to these collections (``None``: all).
     k_init, k_final, step, n_samples : refinement schedule (paper defaults).
@@ -153,7 +157,7 @@ def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | 
         info = {"hypotheses": auto.chosen_counts(), "overruled": len(auto.overruled)}
         return auto.maps, None, info
     if config.init.startswith("landmarks:"):
-        n_lm = int(config.init.split(":", 1)[1])
+        n_lm, n_marked = _landmark_spec(config.init, len(names))
         ids = [ds.gt_ids(n) for n in names]
         n_points = min(len(x) for x in ids)
         # Landmark lines spread over the set: farthest-point order on the first shape.
@@ -163,18 +167,36 @@ def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | 
             shapes[0].mesh.vertices[ids[0][:n_points]], n_lm, seed=config.seed
         )
         lms = [x[lines] for x in ids]
+        if n_marked < len(names):
+            keep = set(np.linspace(0, len(names) - 1, n_marked).round().astype(int).tolist())
+            lms = [lm if t in keep else None for t, lm in enumerate(lms)]
+            auto = automatic_init(meshes, bases, ie, hypotheses=config.hypotheses, landmarks=lms)
+            info = {"hypotheses": auto.chosen_counts(), "overruled": len(auto.overruled)}
+            return auto.maps, lines, info
         return init_network(meshes, bases, ie, method="landmarks", landmarks=lms), lines, {}
     raise AssertionError("unreachable: init validated by _check_init")
+
+
+def _landmark_spec(init: str, n_shapes: int) -> tuple[int, int]:
+    """``(L, S)`` of ``"landmarks:L"`` (``S = n_shapes``) or ``"landmarks:L/S"``."""
+    n_lm, _, n_marked = init.split(":", 1)[1].partition("/")
+    return int(n_lm), min(int(n_marked), n_shapes) if n_marked else n_shapes
 
 
 def _check_init(ds: Dataset, init: str) -> None:
     ok = init in ds.init_map_sets or init == "auto"
     if init.startswith("landmarks:"):
-        ok = init.split(":", 1)[1].isdigit() and ds.gt_kind is not None
+        n_lm, slash, n_marked = init.split(":", 1)[1].partition("/")
+        ok = (
+            n_lm.isdigit()
+            and int(n_lm) > 0
+            and (not slash or (n_marked.isdigit() and int(n_marked) > 0))
+            and ds.gt_kind is not None
+        )
     if not ok:
         raise DatasetError(
-            f"unknown --init {init!r}: use one of {ds.init_map_sets}, 'auto' or 'landmarks:L'"
-            " (landmarks need ground truth)"
+            f"unknown --init {init!r}: use one of {ds.init_map_sets}, 'auto', 'landmarks:L' or "
+            "'landmarks:L/S' (L landmarks on S shapes per collection; landmarks need ground truth)"
         )
 
 
@@ -252,7 +274,9 @@ def run_benchmark(
         "dataset": ds.name,
         "dataset_dir": str(dataset_dir),
         "init": config.init,
-        "hypotheses": list(config.hypotheses) if config.init == "auto" else None,
+        "hypotheses": list(config.hypotheses)
+        if config.init == "auto" or "/" in config.init
+        else None,
         "methods": config.methods,
         "params": {
             "k_init": config.k_init,
@@ -295,9 +319,11 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
         edges = [(a, b) for a, b in edges if a in set(names)]
     watch = Stopwatch()
     meshes = [ds.load_mesh(n) for n in names]
+    # The descriptor problem of automatic and landmark maps needs its own DEFAULT_K pairs.
+    k_basis = config.k_final if config.init in ds.init_map_sets else max(config.k_final, DEFAULT_K)
     shapes = prepare_shapes(
         meshes,
-        config.k_final,
+        k_basis,
         n_samples=config.n_samples,
         seed=config.seed,
         progress=_logged(say, f"{coll}: bases", len(meshes)),

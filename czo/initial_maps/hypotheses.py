@@ -102,10 +102,12 @@ class AutomaticMaps:
         return [e for e, c in self.choice.items() if c != int(np.argmin(self.costs[e]))]
 
     def chosen_counts(self) -> dict[str, int]:
-        """How many edges took each kind of hypothesis."""
+        """How many edges took each kind of hypothesis (``"landmarks"``: edges whose map was
+        fixed, :func:`choose_on_network`'s ``fixed``)."""
         out = dict.fromkeys(HYPOTHESES, 0)
         for e, c in self.choice.items():
-            out[self.names[e][c]] += 1
+            name = self.names[e][c]
+            out[name] = out.get(name, 0) + 1
         return out
 
 
@@ -182,6 +184,11 @@ def _candidates(
     return tuple(names), maps, costs
 
 
+def _fixed_cost(probe_i: QualityProbe, probe_j: QualityProbe, p2p_ij: np.ndarray) -> np.ndarray:
+    """``(1,)`` own cost of a fixed map, measured as the hypotheses' costs are."""
+    return orientation_score(*map_quality(probe_i, probe_j, p2p_ij)[:2]).reshape(1)
+
+
 def _probe(mesh: Mesh, basis: Basis, seed: int) -> QualityProbe:
     return quality_probe(mesh, basis, seed=seed, distances=False)
 
@@ -197,6 +204,7 @@ def choose_on_network(
     hypotheses: Sequence[str] = DEFAULT_HYPOTHESES,
     network_weight: float = 1.0,
     seed: int = 0,
+    fixed: Mapping[Edge, Any] | None = None,
     **weights: float,
 ) -> AutomaticMaps:
     """:func:`automatic_network` on data already placed by a :class:`czo.parallel.Runner`.
@@ -208,6 +216,10 @@ def choose_on_network(
     parts, bases, features : shape index -> the runner's handle of its mesh, eigenbasis and
         :func:`czo.initial_maps.features.shape_features`, for every shape in an edge.
     edges, hypotheses, network_weight, seed, weights : as in :func:`automatic_network`.
+    fixed : edge -> its map ``p2p_ij`` ``(n_i,)`` (or the runner's handle of one), for edges
+        of ``edges`` whose map is known (from landmarks): no descriptor problem is solved
+        there, the map is the edge's only candidate (named ``"landmarks"``), and it takes part
+        in the cycles that choose the other edges' hypotheses.
 
     Returns
     -------
@@ -215,11 +227,16 @@ def choose_on_network(
     """
     hyp = check_hypotheses(hypotheses)
     edges = [(int(i), int(j)) for i, j in edges]
+    fixed = {(int(i), int(j)): p for (i, j), p in (fixed or {}).items()}
+    if not set(fixed) <= set(edges):
+        stray = sorted(set(fixed) - set(edges))
+        raise ValueError(f"fixed maps on edges not in the network: {stray}")
+    free = [e for e in edges if e not in fixed]
     used = sorted({s for e in edges for s in e})
     fps = run.gather([run.submit(_samples, parts[s], seed) for s in used])
     samples = dict(zip(used, fps, strict=True))
     probes = {s: run.submit(_probe, parts[s], bases[s], seed) for s in used}
-    fmaps = {(i, j): run.submit(_solve, features[j], features[i], weights) for i, j in edges}
+    fmaps = {(i, j): run.submit(_solve, features[j], features[i], weights) for i, j in free}
     tasks = [
         run.submit(
             _candidates,
@@ -234,9 +251,16 @@ def choose_on_network(
             fmaps.get((j, i)),
             hyp,
         )
-        for i, j in edges
+        for i, j in free
     ]
-    built = dict(zip(edges, run.gather(tasks), strict=True))
+    built = dict(zip(free, run.gather(tasks), strict=True))
+    given = run.gather(list(fixed.values()))
+    fixed_costs = run.gather(
+        [run.submit(_fixed_cost, probes[i], probes[j], p) for (i, j), p in fixed.items()]
+    )
+    for e, p, c in zip(fixed, given, fixed_costs, strict=True):
+        built[e] = (("landmarks",), [np.asarray(p, dtype=np.int64)], c)
+    built = {e: built[e] for e in edges}
     cands = {e: b[1] for e, b in built.items()}
     costs = {e: b[2] for e, b in built.items()}
     vertices = {s: meshes[s].vertices for s in used}

@@ -53,7 +53,10 @@ def init_network(
     edges : directed ``(i, j)`` pairs (:mod:`czo.maps.topology`).
     method : ``"auto"`` (hypotheses chosen by the network), ``"landmarks"``
         (:func:`init_from_landmarks`) or ``"rigid"`` (:func:`init_rigid`).
-    landmarks : per shape ``(L,)`` vertex ids, consistently ordered (``"landmarks"`` only).
+    landmarks : per shape ``(L,)`` vertex ids, consistently ordered (``"landmarks"`` only),
+        or ``None`` for a shape without landmarks: edges between two landmarked shapes then
+        keep the landmark problem and the others get automatic maps, chosen by the network
+        with the landmark maps fixed (:func:`automatic_init`).
     executor : a :class:`concurrent.futures.Executor` for the per-shape and per-edge tasks
         (default: a thread pool over the cores), or a ``dask.distributed.Client``
         (:mod:`czo.cluster`: each shape is sent once, its features stay on the cluster).
@@ -72,9 +75,12 @@ def init_network(
         raise ValueError(f"unknown method {method!r}; use 'auto', 'landmarks' or 'rigid'")
     if method == "landmarks" and (landmarks is None or len(landmarks) != n):
         raise ValueError(f"method 'landmarks' needs one landmark array per shape ({n})")
+    if method == "landmarks":
+        _check_landmarks(landmarks)
     if method != "rigid" and len(bases) != n:
         raise ValueError(f"got {len(bases)} bases for {n} meshes")
-    if method == "auto":
+    partial = method == "landmarks" and any(lm is None for lm in landmarks)
+    if method == "auto" or partial:
         return automatic_init(
             meshes,
             bases,
@@ -82,6 +88,7 @@ def init_network(
             executor=executor,
             k=k,
             n_descriptors=n_descriptors,
+            landmarks=landmarks if partial else None,
             w_lap=w_lap,
             w_orient=w_orient,
             w_comm=w_comm,
@@ -110,6 +117,15 @@ def init_network(
     return dict(zip(edges, maps, strict=True))
 
 
+def _check_landmarks(landmarks: Sequence[np.ndarray | None]) -> None:
+    """Raise ``ValueError`` unless some shape has landmarks and all have the same count."""
+    counts = {len(lm) for lm in landmarks if lm is not None}
+    if not counts:
+        raise ValueError("method 'landmarks': no shape has landmarks")
+    if len(counts) > 1:
+        raise ValueError(f"landmark arrays differ in length ({sorted(counts)})")
+
+
 # Module-level tasks, so that any executor (processes, Dask) can pickle them.
 
 
@@ -134,6 +150,7 @@ def automatic_init(
     k: int = DEFAULT_K,
     n_descriptors: int = DEFAULT_N_DESCRIPTORS,
     hypotheses: Sequence[str] = DEFAULT_HYPOTHESES,
+    landmarks: Sequence[np.ndarray | None] | None = None,
     **weights: float,
 ) -> AutomaticMaps:
     """``init_network(..., method="auto")`` with the hypotheses, costs and choices.
@@ -146,6 +163,13 @@ def automatic_init(
     meshes, bases, edges, executor, k, n_descriptors : as in :func:`init_network`.
     hypotheses : candidates per edge (:data:`czo.initial_maps.hypotheses.HYPOTHESES`;
         ``("fmap",)`` is one descriptor map per edge, no choice).
+    landmarks : per shape ``(L,)`` vertex ids or ``None`` (the same ``L`` wherever given).
+        An edge between two shapes with landmarks gets the landmark map
+        (:func:`init_from_landmarks`) as its only candidate; the other edges get the
+        automatic hypotheses, and the cycles through the landmark maps take part in their
+        choice.  How much that helps grows with the share of edges the landmarks fix: on
+        SHREC'07 human landmarks on 5 of 20 shapes did not outweigh the wrong automatic maps,
+        on 10 of 20 they halved the error (docs/benchmarks.md, "Landmarks on some shapes").
     **weights : ``w_lap``, ``w_orient``, ``w_comm`` of the functional map problem.
 
     Returns
@@ -161,6 +185,22 @@ def automatic_init(
         feats = {
             s: run.submit(_features, parts[s], placed[s], None, k, n_descriptors) for s in used
         }
+        fixed = {}
+        if landmarks is not None:
+            if len(landmarks) != len(meshes):
+                raise ValueError(f"got {len(landmarks)} landmark entries for {len(meshes)} meshes")
+            marked = {s for s in used if landmarks[s] is not None}
+            if marked:
+                _check_landmarks(landmarks)
+            lm_feats = {
+                s: run.submit(_features, parts[s], placed[s], landmarks[s], k, n_descriptors)
+                for s in marked
+            }
+            fixed = {
+                (i, j): run.submit(_edge_map, lm_feats[i], lm_feats[j], weights)
+                for i, j in edges
+                if i in marked and j in marked
+            }
         return choose_on_network(
-            run, meshes, parts, placed, feats, edges, hypotheses=hypotheses, **weights
+            run, meshes, parts, placed, feats, edges, hypotheses=hypotheses, fixed=fixed, **weights
         )

@@ -216,19 +216,36 @@ def write_map_folder(
 
 
 def read_landmark_folder(
-    folder: str | Path, names: Sequence[str], n_vertices: Sequence[int], base: int
-) -> list[np.ndarray]:
-    """Per shape the 0-based landmark ids of ``folder/{name}.vts`` (line ``l`` = landmark ``l``)."""
+    folder: str | Path,
+    names: Sequence[str],
+    n_vertices: Sequence[int],
+    base: int,
+    *,
+    missing_ok: bool = False,
+) -> list[np.ndarray | None]:
+    """Per shape the 0-based landmark ids of ``folder/{name}.vts`` (line ``l`` = landmark ``l``).
+
+    With ``missing_ok`` a shape without a file gets ``None`` (automatic maps for it, as
+    ``czo sync --landmarks DIR --auto``); at least one file must exist.
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"landmark folder not found: {folder}")
-    out = []
+    out: list[np.ndarray | None] = []
     for name, n in zip(names, n_vertices, strict=True):
         path = folder / f"{name}.vts"
         if not path.is_file():
-            raise InputError(f"landmark file of shape {name!r} not found: {path}")
+            if missing_ok:
+                out.append(None)
+                continue
+            raise InputError(
+                f"landmark file of shape {name!r} not found: {path} (add --auto for automatic "
+                "maps to and from the shapes without landmarks)"
+            )
         out.append(read_landmarks(path, base=base, n_vertices=n))
-    counts = {len(lm) for lm in out}
+    counts = {len(lm) for lm in out if lm is not None}
+    if not counts:
+        raise InputError(f"{folder}: no landmark file of any shape ({{name}}.vts)")
     if len(counts) > 1:
         raise InputError(f"{folder}: landmark files differ in length ({sorted(counts)})")
     return out
