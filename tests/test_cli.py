@@ -383,7 +383,7 @@ def test_landmarks_on_some_shapes_with_auto(coll, data, tmp_path):
     assert "landmarks 2" in proc.stdout  # the two landmark edges, in the hypothesis counts
     result, meta = read_result(out)
     assert meta.info["init"] == "landmarks+auto"
-    assert meta.info["auto_hypotheses"]["landmarks"] == 2
+    assert meta.info["auto_hypotheses"]["landmarks"] == 2 and meta.info["trusted_edges"] == 2
     err = np.mean([mean_error(coll, i, j, result.p2p(i, j)) for i, j in meta.edges])
     assert err < 0.05, err
     bad = tmp_path / "bad.npz"

@@ -42,5 +42,10 @@ def test_from_shapes_by_name_and_components():
     assert m.edges == [(0, 1)]
     with pytest.raises(NetworkError, match="unknown shape 'c'"):
         MapNetwork.from_shapes(shapes, {("a", "c"): np.zeros(3, int)})
+    maps = {("a", "b"): np.zeros(3, int), ("b", "a"): np.zeros(4, int)}
+    trusting = MapNetwork.from_shapes(shapes, maps, trusted=[("b", "a")])
+    assert trusting.trusted == frozenset({(1, 0)}) and m.trusted == frozenset()
+    with pytest.raises(NetworkError, match=r"trusted edge \(0, 1\) has no map"):
+        MapNetwork.from_shapes(shapes, {("b", "a"): np.zeros(4, int)}, trusted=[(0, 1)])
     labels = component_labels(4, [(0, 1), (3, 2)])
     assert labels[0] == labels[1] != labels[2] == labels[3]

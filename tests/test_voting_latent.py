@@ -5,6 +5,7 @@ import pytest
 from scipy.stats import ortho_group
 
 import czo.sync.latent_solver as latent_solver
+from czo.errors import NetworkError
 from czo.parallel import run_tasks
 from czo.sync.latent import (
     canonicalize,
@@ -57,6 +58,29 @@ def test_voting_downweights_the_corrupted_edge():
     assert w[bad] < 0.05
     good = [v for e, v in w.items() if e != bad]
     assert min(good) > 0.5
+
+
+def test_a_trusted_edge_keeps_weight_one_and_its_cycles_blame_the_others():
+    # The corrupted edge is declared trusted (as a landmark map would be): it keeps weight
+    # 1, and the cycles through it are explained by their other edges, which lose weight.
+    _, fmaps = consistent_network()
+    bad = (1, 4)
+    fmaps[bad] = ortho_group.rvs(8, random_state=5)
+    plain = voting_weights(fmaps, max_cycles_per_edge=None)
+    assert voting_weights(fmaps, max_cycles_per_edge=None, trusted=()) == plain
+    w = voting_weights(fmaps, max_cycles_per_edge=None, trusted=[bad])
+    assert w[bad] == 1.0
+    # Each cycle 1 -> 4 -> c -> 1 now blames (4, c) or (c, 1) (the LP picks one of them);
+    # without the trust both kept weight > 0.5.
+    others = [c for c in range(6) if c not in (1, 4)]
+    assert min(min(plain[(4, c)], plain[(c, 1)]) for c in others) > 0.5
+    assert max(min(w[(4, c)], w[(c, 1)]) for c in others) < 0.05
+    far = [e for e in fmaps if 1 not in e and 4 not in e]
+    assert min(w[e] for e in far) > 0.5
+    # Every edge trusted: no cycle is left to vote, every weight is 1.
+    assert set(voting_weights(fmaps, trusted=list(fmaps)).values()) == {1.0}
+    with pytest.raises(NetworkError, match="trusted"):
+        voting_weights(fmaps, trusted=[(0, 9)])
 
 
 def test_no_cycles_gives_uniform_weights():

@@ -145,7 +145,9 @@ def _sync(
             maps = init_network(
                 meshes, bases, edges, method=init, landmarks=landmarks, executor=executor
             )
-        network = MapNetwork.from_shapes(shapes, maps)
+        # Landmark maps among automatic ones are trusted by the consistency voting.
+        trusted = auto.fixed if partial else ()
+        network = MapNetwork.from_shapes(shapes, maps, trusted=trusted)
         watch.lap("init")
 
     n_dims = len(dimension_schedule(*schedule))
@@ -184,6 +186,7 @@ def _sync(
     if auto is not None:
         info["auto_hypotheses"] = auto.chosen_counts()
         info["auto_overruled"] = len(auto.overruled)
+        info["trusted_edges"] = len(network.trusted)
     meta = ResultMeta.from_meshes(
         meshes, paths, network.edges, method=method, info=info, quality=quality_out
     )

@@ -141,12 +141,13 @@ def _joined_shapes(coll: str, names: list[str], edges, pairs) -> list[str]:
     return [n for n in names if label[idx[n]] == parts[0]]
 
 
-def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | None, dict]:
-    """Initial maps keyed by index pairs, the landmark lines used (if any), and with
-    ``auto`` how the network chose among the hypotheses (``{"hypotheses", "overruled"}``)."""
+def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | None, dict, list]:
+    """Initial maps keyed by index pairs, the landmark lines used (if any), with ``auto``
+    how the network chose among the hypotheses (``{"hypotheses", "overruled"}``), and the
+    edges whose maps are trusted (``landmarks:L/S``: between two landmarked shapes)."""
     idx = {n: t for t, n in enumerate(names)}
     if config.init in ds.init_map_sets:
-        return {(idx[a], idx[b]): ds.init_map(config.init, a, b) for a, b in edges}, None, {}
+        return {(idx[a], idx[b]): ds.init_map(config.init, a, b) for a, b in edges}, None, {}, []
     from czo.initial_maps.network import automatic_init, init_network
 
     meshes = [s.mesh for s in shapes]
@@ -155,7 +156,7 @@ def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | 
     if config.init == "auto":
         auto = automatic_init(meshes, bases, ie, hypotheses=config.hypotheses)
         info = {"hypotheses": auto.chosen_counts(), "overruled": len(auto.overruled)}
-        return auto.maps, None, info
+        return auto.maps, None, info, []
     if config.init.startswith("landmarks:"):
         n_lm, n_marked = _landmark_spec(config.init, len(names))
         ids = [ds.gt_ids(n) for n in names]
@@ -172,8 +173,8 @@ def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | 
             lms = [lm if t in keep else None for t, lm in enumerate(lms)]
             auto = automatic_init(meshes, bases, ie, hypotheses=config.hypotheses, landmarks=lms)
             info = {"hypotheses": auto.chosen_counts(), "overruled": len(auto.overruled)}
-            return auto.maps, lines, info
-        return init_network(meshes, bases, ie, method="landmarks", landmarks=lms), lines, {}
+            return auto.maps, lines, info, auto.fixed
+        return init_network(meshes, bases, ie, method="landmarks", landmarks=lms), lines, {}, []
     raise AssertionError("unreachable: init validated by _check_init")
 
 
@@ -329,9 +330,9 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
         progress=_logged(say, f"{coll}: bases", len(meshes)),
     )
     watch.lap("bases")
-    init, lm_lines, init_info = _initial_maps(ds, config, names, shapes, edges)
+    init, lm_lines, init_info, trusted = _initial_maps(ds, config, names, shapes, edges)
     watch.lap("init")
-    network = MapNetwork.from_shapes(shapes, init)
+    network = MapNetwork.from_shapes(shapes, init, trusted=trusted)
     results: dict[str, MapResult] = {"initial": InputMaps.from_network(network)}
     seconds = {"initial": {"total": 0.0}}
     failed = {}

@@ -97,6 +97,11 @@ class AutomaticMaps:
     choice: dict[Edge, int]
 
     @property
+    def fixed(self) -> list[Edge]:
+        """Edges whose map was given (:func:`choose_on_network`'s ``fixed``), sorted."""
+        return sorted(e for e, n in self.names.items() if n == ("landmarks",))
+
+    @property
     def overruled(self) -> list[Edge]:
         """Edges where the network chose another hypothesis than the edge's own best."""
         return [e for e, c in self.choice.items() if c != int(np.argmin(self.costs[e]))]

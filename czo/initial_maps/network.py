@@ -167,9 +167,11 @@ def automatic_init(
         An edge between two shapes with landmarks gets the landmark map
         (:func:`init_from_landmarks`) as its only candidate; the other edges get the
         automatic hypotheses, and the cycles through the landmark maps take part in their
-        choice.  How much that helps grows with the share of edges the landmarks fix: on
-        SHREC'07 human landmarks on 5 of 20 shapes did not outweigh the wrong automatic maps,
-        on 10 of 20 they halved the error (docs/benchmarks.md, "Landmarks on some shapes").
+        choice (:attr:`AutomaticMaps.fixed` lists them: make them the network's ``trusted``
+        edges, as ``czo sync`` does, so that the refinement's voting keeps them).  The shapes
+        with landmarks come out right; the others improve with the share of edges the
+        landmarks fix (SHREC'07 human, 5 and 10 of 20 shapes: docs/benchmarks.md,
+        "Landmarks on some shapes").
     **weights : ``w_lap``, ``w_orient``, ``w_comm`` of the functional map problem.
 
     Returns

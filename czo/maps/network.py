@@ -9,7 +9,7 @@ undirected).  An edge present in one direction only is allowed.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,6 +46,10 @@ class MapNetwork:
     mesh_hashes : per shape :func:`czo.geometry.mesh.mesh_hash` of its area-normalised
         mesh, recorded by :meth:`from_shapes` so that :func:`check_fit_inputs` can tell
         that a method is given the shapes the maps were made for; ``None`` if unknown
+    trusted : edges ``(i, j)`` of ``maps`` whose maps are known to be right (landmark maps
+        among automatic ones, ``czo sync --landmarks DIR --auto``).  CZO's consistency voting
+        gives them weight 1 at every iteration and blames the inconsistency of their cycles
+        on the other edges (:func:`czo.sync.voting.voting_weights`); other methods ignore it.
     """
 
     names: list[str]
@@ -53,6 +57,7 @@ class MapNetwork:
     maps: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
     require_connected: bool = True
     mesh_hashes: list[str] | None = None
+    trusted: frozenset[tuple[int, int]] = field(default_factory=frozenset)
 
     def __post_init__(self) -> None:
         self.names = list(self.names)
@@ -60,6 +65,7 @@ class MapNetwork:
         if len(self.names) != len(self.n_vertices):
             raise NetworkError("names and n_vertices differ in length")
         self.maps = {(int(i), int(j)): m for (i, j), m in self.maps.items()}
+        self.trusted = frozenset((int(i), int(j)) for i, j in self.trusted)
         self.validate()
 
     @classmethod
@@ -69,8 +75,10 @@ class MapNetwork:
         maps: Mapping[tuple[int | str, int | str], np.ndarray],
         *,
         require_connected: bool = True,
+        trusted: Iterable[tuple[int | str, int | str]] = (),
     ) -> MapNetwork:
-        """Build from shapes (or meshes) and maps keyed by index or shape name.
+        """Build from shapes (or meshes) and maps keyed by index or shape name; ``trusted``
+        edges (by index or name) as :attr:`trusted`.
 
         Any item with ``name`` and ``n_vertices`` will do; when every item is a
         :class:`~czo.geometry.shape.Shape` or :class:`~czo.geometry.mesh.Mesh`, the hash of
@@ -100,7 +108,10 @@ class MapNetwork:
             if all(isinstance(m, Mesh) for m in meshes)
             else None
         )
-        return cls(names, [s.n_vertices for s in shapes], out, require_connected, hashes)
+        trust = [(_resolve(a, index, names), _resolve(b, index, names)) for a, b in trusted]
+        return cls(
+            names, [s.n_vertices for s in shapes], out, require_connected, hashes, frozenset(trust)
+        )
 
     @property
     def n_shapes(self) -> int:
@@ -131,6 +142,9 @@ class MapNetwork:
                 )
             except MapError as exc:
                 raise NetworkError(str(exc)) from None
+        for i, j in sorted(self.trusted):
+            if (i, j) not in self.maps:
+                raise NetworkError(f"trusted edge ({i}, {j}) has no map in the network")
         if self.require_connected:
             self.check_connected()
 

@@ -157,7 +157,8 @@ class ConsistentZoomOut:
     orthonormalize : replace each ``Y_i`` by its polar factor (``Y_i^T Y_i = I``, as in
         the proof of Theorem 5.1) before the nearest-neighbour step.  ``None`` (default):
         on for CZO-iso, off for CZO.  ``False`` with ``iso=True`` is Algorithm 1 as printed.
-    weighting : ``"voting"`` (paper) or ``"uniform"`` (all weights 1).
+    weighting : ``"voting"`` (paper; the network's ``trusted`` edges keep weight 1,
+        :func:`czo.sync.voting.voting_weights`) or ``"uniform"`` (all weights 1).
     max_cycles_per_edge : bound on the 3-cycles sampled per edge for voting (``None``: all).
     dense_max : largest ``n k`` for the exact (dense) eigensolver in the latent basis step;
         larger networks use the iterative solver of :mod:`czo.sync.latent`, warm-started from
@@ -443,11 +444,14 @@ class ConsistentZoomOut:
             key = tuple(sorted(fmaps))
             if key not in cycles:
                 cycles[key] = self._cycles(list(key))
+            # A trusted point-wise edge T_ij is the functional edge (j, i).
+            trusted = [(j, i) for i, j in network.trusted if (j, i) in fmaps]
             weights = voting_weights(
                 fmaps,
                 max_cycles_per_edge=self.max_cycles_per_edge,
                 seed=self.seed,
                 cycles=cycles[key],
+                trusted=trusted,
             )
         else:
             weights = dict.fromkeys(fmaps, 1.0)

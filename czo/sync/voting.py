@@ -18,11 +18,18 @@ so the work is ``O(|E| * max_cycles_per_edge)`` products of ``k x k`` matrices.
 
 Edges in no cycle get ``d = 1`` (the median edge), i.e. ``omega = exp(-1/2)``; when the
 network has no cycle at all, every weight is 1.
+
+Trusted edges (maps known to be right, e.g. landmark maps among automatic ones) are held at
+``x = 0``, so weight 1, and the inconsistency of their cycles is explained by the other
+edges; a cycle of trusted edges only is left out (nothing else could explain it), and the
+scale of ``d`` is taken over the untrusted edges.  Measured on SHREC'07 human with landmarks
+on 5 of 20 shapes: the landmarked pairs 94.4 → 33.1 × 10⁻³ after CZO-iso (docs/benchmarks.md,
+"Landmarks on some shapes").
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 
 import numpy as np
 import scipy.sparse as sp
@@ -114,6 +121,7 @@ def voting_weights(
     max_cycles_per_edge: int | None = 50,
     seed: int = 0,
     cycles: np.ndarray | None = None,
+    trusted: Collection[tuple[int, int]] = (),
 ) -> dict[tuple[int, int], float]:
     """Weight ``omega_ij`` in ``(0, 1]`` for every functional map ``C_ij`` of the network.
 
@@ -124,10 +132,18 @@ def voting_weights(
     cycles : ``(n_cycles, 3)``, :func:`three_cycles` of ``sorted(fmaps)`` with these
         settings, when the caller already has it (a refinement weighs the same edges at
         every dimension); computed here when ``None``.
+    trusted : keys of ``fmaps`` whose maps are known to be right: weight 1, and their
+        cycles' inconsistency goes to the other edges (module docstring).
     """
     edges = sorted(fmaps)
+    trusted = {(int(i), int(j)) for i, j in trusted}
+    if not trusted <= set(fmaps):
+        raise NetworkError(f"trusted edges without a map: {sorted(trusted - set(fmaps))}")
+    trust = np.array([e in trusted for e in edges], dtype=bool)
     if cycles is None:
         cycles = three_cycles(edges, max_cycles_per_edge=max_cycles_per_edge, seed=seed)
+    if len(cycles) and trust.any():
+        cycles = cycles[~trust[_edge_index(edges, cycles)].all(axis=1)]
     if len(cycles) == 0:
         return dict.fromkeys(edges, 1.0)
     costs = cycle_costs(fmaps, cycles)
@@ -145,13 +161,14 @@ def voting_weights(
     cols = _edge_index(edges, cycles).ravel()
     # linprog wants A_ub x <= b_ub, so the cycle constraints are negated.
     A = sp.csr_matrix((-np.ones(len(cols)), (rows, cols)), shape=(len(cycles), len(edges)))
-    res = linprog(np.ones(len(edges)), A_ub=A, b_ub=-costs, bounds=(0, None), method="highs")
+    bounds = np.where(trust[:, None], [0.0, 0.0], [0.0, np.inf])
+    res = linprog(np.ones(len(edges)), A_ub=A, b_ub=-costs, bounds=bounds, method="highs")
     if res.status != 0:
         raise RuntimeError(f"consistency voting LP failed: {res.message}")
-    x = res.x
+    x = np.where(trust, 0.0, res.x)
     in_cycle = np.zeros(len(edges), dtype=bool)
     in_cycle[cols] = True
-    xc = x[in_cycle]
+    xc = x[in_cycle & ~trust]
     tiny = 1e-9 * max(float(costs.max()), 1e-300)
     scale = float(np.median(xc))
     if scale <= tiny:
@@ -159,6 +176,7 @@ def voting_weights(
         # 0; the mean then sets the scale, so the few inconsistent edges stand out.
         scale = float(xc.mean()) if xc.mean() > tiny else 1.0
     d = np.where(in_cycle, x / scale, 1.0)
+    d[trust] = 0.0
     # With d normalised by its median, the paper's sigma (median of d^2) is 1.
     w = np.exp(-(d**2) / 2.0)
     return {e: float(w[t]) for t, e in enumerate(edges)}
