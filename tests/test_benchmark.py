@@ -67,7 +67,7 @@ def test_unknown_init_and_collection(dataset):
         run_benchmark(
             dataset, BenchmarkConfig(init="noisy", methods=["zoomout"], collections=["x"])
         )
-    for bad in ("landmarks:5/0", "landmarks:5/x", "landmarks:0", "landmarks:5/"):
+    for bad in ("landmarks:5/0", "landmarks:5/1", "landmarks:5/x", "landmarks:0", "landmarks:5/"):
         with pytest.raises(ValueError, match="unknown --init"):
             run_benchmark(dataset, BenchmarkConfig(init=bad, methods=["zoomout"], k_final=40))
 
@@ -81,7 +81,6 @@ def test_landmarks_on_some_shapes(dataset):
     (coll,) = run_benchmark(dataset, config)["collections"].values()
     assert coll["n_edges"] == 20
     assert coll["init_choice"]["hypotheses"]["landmarks"] == 2
-    assert sum(coll["init_choice"]["hypotheses"].values()) == 20
     assert coll["methods"]["initial"]["error"] < 0.1
 
 

@@ -395,6 +395,18 @@ def test_landmarks_on_some_shapes_with_auto(coll, data, tmp_path):
     )  # fmt: skip
     assert_clean_error(both, "--maps", "--auto")
     assert not bad.exists()
+    # One landmarked shape: no landmark edge, said plainly, every map automatic.
+    lone = tmp_path / "one_landmark"
+    lone.mkdir()
+    first = coll.names[0]
+    (lone / f"{first}.vts").write_text((landmarks / f"{first}.vts").read_text())
+    alone = tmp_path / "alone.npz"
+    proc = run_czo(
+        "sync", root / "meshes_old", "--landmarks", lone, "--auto", *common, "--out", alone
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "czo: warning: --landmarks: no edge joins two shapes with landmark files" in proc.stderr
+    assert read_result(alone)[1].info["trusted_edges"] == 0
 
 
 def test_zoomout_result(coll, data, tmp_path):

@@ -182,6 +182,26 @@ def test_weights_are_keyed_by_the_point_wise_edge(collection):
         assert min(weights, key=weights.get) == bad  # the wrong map has the lowest weight
 
 
+def test_a_trusted_point_wise_edge_keeps_weight_one_at_every_iteration(collection):
+    # The network of the test above, one direction per pair, with its wrong map trusted: the
+    # voting must give that point-wise edge weight 1 at every iteration (its functional map
+    # is C_10), and blame another edge of its cycles instead.
+    coll, shapes = collection
+    n = N_SHAPES
+    edges = [(i, (i + 1) % n) for i in range(n)] + [((i + 2) % n, i) for i in range(n)]
+    rng = np.random.default_rng(5)
+    bad = (0, 1)
+    maps = {
+        e: coll.rotated_map(*e, 1.2) if e == bad else coll.noisy_map(*e, 0.03, rng) for e in edges
+    }
+    net = MapNetwork.from_shapes(shapes, maps, trusted=[bad])
+    czo = ConsistentZoomOut(iso=False, k_init=10, k_final=20, step=10).fit(shapes, net)
+    first = czo.history[0].weights
+    assert all(h.weights[bad] == 1.0 for h in czo.history)
+    lowest = min(first, key=first.get)
+    assert first[lowest] < 0.5 and lowest != bad and (0 in lowest or 1 in lowest)
+
+
 def test_same_seed_same_result(collection, refined):
     _, shapes = collection
     maps, _, results = refined

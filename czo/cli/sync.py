@@ -4,6 +4,7 @@ file and print a summary of the input and output networks."""
 from __future__ import annotations
 
 import argparse
+import warnings
 from collections.abc import Iterator
 from concurrent.futures import Executor, ThreadPoolExecutor
 from contextlib import ExitStack, contextmanager, nullcontext
@@ -144,6 +145,13 @@ def _sync(
         else:
             maps = init_network(
                 meshes, bases, edges, method=init, landmarks=landmarks, executor=executor
+            )
+        if partial and not auto.fixed:
+            marked = [nm for nm, lm in zip(names, landmarks, strict=True) if lm is not None]
+            warnings.warn(
+                f"--landmarks: no edge joins two shapes with landmark files ({len(marked)} of "
+                f"{len(names)}: {', '.join(marked[:5])}); every initial map is automatic",
+                stacklevel=1,
             )
         # Landmark maps among automatic ones are trusted by the consistency voting.
         trusted = auto.fixed if partial else ()

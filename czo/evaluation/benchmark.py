@@ -180,24 +180,26 @@ def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | 
 
 def _landmark_spec(init: str, n_shapes: int) -> tuple[int, int]:
     """``(L, S)`` of ``"landmarks:L"`` (``S = n_shapes``) or ``"landmarks:L/S"``."""
-    n_lm, _, n_marked = init.split(":", 1)[1].partition("/")
-    return int(n_lm), min(int(n_marked), n_shapes) if n_marked else n_shapes
+    n_lm, slash, n_marked = init.split(":", 1)[1].partition("/")
+    if not n_lm.isdigit() or (slash and not n_marked.isdigit()):
+        raise ValueError(f"bad landmark spec {init!r}")
+    return int(n_lm), min(int(n_marked), n_shapes) if slash else n_shapes
 
 
 def _check_init(ds: Dataset, init: str) -> None:
     ok = init in ds.init_map_sets or init == "auto"
     if init.startswith("landmarks:"):
-        n_lm, slash, n_marked = init.split(":", 1)[1].partition("/")
-        ok = (
-            n_lm.isdigit()
-            and int(n_lm) > 0
-            and (not slash or (n_marked.isdigit() and int(n_marked) > 0))
-            and ds.gt_kind is not None
-        )
+        try:
+            n_lm, n_marked = _landmark_spec(init, 2**31)
+        except ValueError:
+            n_lm = n_marked = 0
+        # S >= 2: with one landmarked shape no edge would get a landmark map.
+        ok = n_lm > 0 and n_marked >= 2 and ds.gt_kind is not None
     if not ok:
         raise DatasetError(
             f"unknown --init {init!r}: use one of {ds.init_map_sets}, 'auto', 'landmarks:L' or "
-            "'landmarks:L/S' (L landmarks on S shapes per collection; landmarks need ground truth)"
+            "'landmarks:L/S' (L landmarks on S >= 2 evenly spaced shapes per collection; "
+            "landmarks need ground truth)"
         )
 
 

@@ -30,7 +30,7 @@ def init_network(
     bases: Sequence[Basis],
     edges: Sequence[tuple[int, int]],
     method: str = "auto",
-    landmarks: Sequence[np.ndarray] | None = None,
+    landmarks: Sequence[np.ndarray | None] | None = None,
     *,
     executor: Executor | None = None,
     k: int = DEFAULT_K,
@@ -168,7 +168,8 @@ def automatic_init(
         (:func:`init_from_landmarks`) as its only candidate; the other edges get the
         automatic hypotheses, and the cycles through the landmark maps take part in their
         choice (:attr:`AutomaticMaps.fixed` lists them: make them the network's ``trusted``
-        edges, as ``czo sync`` does, so that the refinement's voting keeps them).  The shapes
+        edges, as ``czo sync`` does, so that the refinement's voting gives them weight 1;
+        their maps are re-encoded and refined like the others).  The shapes
         with landmarks come out right; the others improve with the share of edges the
         landmarks fix (SHREC'07 human, 5 and 10 of 20 shapes: docs/benchmarks.md,
         "Landmarks on some shapes").

@@ -46,10 +46,13 @@ class MapNetwork:
     mesh_hashes : per shape :func:`czo.geometry.mesh.mesh_hash` of its area-normalised
         mesh, recorded by :meth:`from_shapes` so that :func:`check_fit_inputs` can tell
         that a method is given the shapes the maps were made for; ``None`` if unknown
-    trusted : edges ``(i, j)`` of ``maps`` whose maps are known to be right (landmark maps
-        among automatic ones, ``czo sync --landmarks DIR --auto``).  CZO's consistency voting
-        gives them weight 1 at every iteration and blames the inconsistency of their cycles
-        on the other edges (:func:`czo.sync.voting.voting_weights`); other methods ignore it.
+    trusted : edges ``(i, j)`` of ``maps`` whose initial maps are known to be right
+        (landmark maps among automatic ones, ``czo sync --landmarks DIR --auto``).  CZO's
+        consistency voting gives them weight 1 at every iteration and blames the
+        inconsistency of their cycles on the other edges
+        (:func:`czo.sync.voting.voting_weights`); their maps are re-encoded and refined like
+        the others, and other methods ignore the trust.  Under CZO-iso trust both directions
+        of a pair: the symmetrization may keep either direction's map.
     """
 
     names: list[str]
