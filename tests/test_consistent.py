@@ -161,19 +161,24 @@ def test_fmap_is_the_functional_map_of_the_reverse_point_wise_map(collection, re
             assert gap(res.fmap(i, j + 1)) > 2 * gap(C_ij)
 
 
-def test_weights_are_keyed_by_the_point_wise_edge(collection):
-    """Every result keys its edge weights by the point-wise edge ``(i, j)`` (map ``T_ij``)."""
-    coll, shapes = collection
-    n = N_SHAPES
-    # One direction per pair, so that (i, j) and (j, i) cannot both be keys; each 3-cycle
-    # i -> i+1 -> i+2 -> i has one backward chord.
+def one_way_network(coll, shapes, bad=(0, 1), **kwargs):
+    """One direction per pair, so that ``(i, j)`` and ``(j, i)`` cannot both be keys (each
+    3-cycle ``i -> i+1 -> i+2 -> i`` has one backward chord); the map on ``bad`` is wrong.
+    Returns the network and its edges; ``kwargs`` go to :meth:`MapNetwork.from_shapes`."""
+    n = len(shapes)
     edges = [(i, (i + 1) % n) for i in range(n)] + [((i + 2) % n, i) for i in range(n)]
     rng = np.random.default_rng(5)
-    bad = (0, 1)
     maps = {
         e: coll.rotated_map(*e, 1.2) if e == bad else coll.noisy_map(*e, 0.03, rng) for e in edges
     }
-    net = MapNetwork.from_shapes(shapes, maps)
+    return MapNetwork.from_shapes(shapes, maps, **kwargs), edges
+
+
+def test_weights_are_keyed_by_the_point_wise_edge(collection):
+    """Every result keys its edge weights by the point-wise edge ``(i, j)`` (map ``T_ij``)."""
+    coll, shapes = collection
+    bad = (0, 1)
+    net, edges = one_way_network(coll, shapes, bad)
     czo = ConsistentZoomOut(iso=False, k_init=10, k_final=20, step=10).fit(shapes, net)
     icsm = ICSM(k=20).fit(shapes, net)
     fn = FunctionalMapNetwork(k=20).fit(shapes, net)
@@ -187,14 +192,8 @@ def test_a_trusted_point_wise_edge_keeps_weight_one_at_every_iteration(collectio
     # voting must give that point-wise edge weight 1 at every iteration (its functional map
     # is C_10), and blame another edge of its cycles instead.
     coll, shapes = collection
-    n = N_SHAPES
-    edges = [(i, (i + 1) % n) for i in range(n)] + [((i + 2) % n, i) for i in range(n)]
-    rng = np.random.default_rng(5)
     bad = (0, 1)
-    maps = {
-        e: coll.rotated_map(*e, 1.2) if e == bad else coll.noisy_map(*e, 0.03, rng) for e in edges
-    }
-    net = MapNetwork.from_shapes(shapes, maps, trusted=[bad])
+    net, _ = one_way_network(coll, shapes, bad, trusted=[bad])
     czo = ConsistentZoomOut(iso=False, k_init=10, k_final=20, step=10).fit(shapes, net)
     first = czo.history[0].weights
     assert all(h.weights[bad] == 1.0 for h in czo.history)

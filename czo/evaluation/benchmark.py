@@ -153,10 +153,7 @@ def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | 
     meshes = [s.mesh for s in shapes]
     bases = [s.basis for s in shapes]
     ie = [(idx[a], idx[b]) for a, b in edges]
-    if config.init == "auto":
-        auto = automatic_init(meshes, bases, ie, hypotheses=config.hypotheses)
-        info = {"hypotheses": auto.chosen_counts(), "overruled": len(auto.overruled)}
-        return auto.maps, None, info, []
+    lms = lines = None  # auto: no landmarks
     if config.init.startswith("landmarks:"):
         n_lm, n_marked = _landmark_spec(config.init, len(names))
         ids = [ds.gt_ids(n) for n in names]
@@ -168,14 +165,17 @@ def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | 
             shapes[0].mesh.vertices[ids[0][:n_points]], n_lm, seed=config.seed
         )
         lms = [x[lines] for x in ids]
-        if n_marked < len(names):
-            keep = set(np.linspace(0, len(names) - 1, n_marked).round().astype(int).tolist())
-            lms = [lm if t in keep else None for t, lm in enumerate(lms)]
-            auto = automatic_init(meshes, bases, ie, hypotheses=config.hypotheses, landmarks=lms)
-            info = {"hypotheses": auto.chosen_counts(), "overruled": len(auto.overruled)}
-            return auto.maps, lines, info, auto.fixed
-        return init_network(meshes, bases, ie, method="landmarks", landmarks=lms), lines, {}, []
-    raise AssertionError("unreachable: init validated by _check_init")
+        if n_marked == len(names):
+            maps = init_network(meshes, bases, ie, method="landmarks", landmarks=lms)
+            return maps, lines, {}, []
+        keep = set(np.linspace(0, len(names) - 1, n_marked).round().astype(int).tolist())
+        lms = [lm if t in keep else None for t, lm in enumerate(lms)]
+    elif config.init != "auto":
+        raise AssertionError("unreachable: init validated by _check_init")
+    # auto, or landmarks on some shapes: automatic maps with the landmark edges fixed.
+    auto = automatic_init(meshes, bases, ie, hypotheses=config.hypotheses, landmarks=lms)
+    info = {"hypotheses": auto.chosen_counts(), "overruled": len(auto.overruled)}
+    return auto.maps, lines, info, auto.fixed
 
 
 def _landmark_spec(init: str, n_shapes: int) -> tuple[int, int]:

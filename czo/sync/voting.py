@@ -142,10 +142,14 @@ def voting_weights(
     trust = np.array([e in trusted for e in edges], dtype=bool)
     if cycles is None:
         cycles = three_cycles(edges, max_cycles_per_edge=max_cycles_per_edge, seed=seed)
-    if len(cycles) and trust.any():
-        cycles = cycles[~trust[_edge_index(edges, cycles)].all(axis=1)]
     if len(cycles) == 0:
         return dict.fromkeys(edges, 1.0)
+    idx = _edge_index(edges, cycles)
+    if trust.any():
+        keep = ~trust[idx].all(axis=1)
+        cycles, idx = cycles[keep], idx[keep]
+        if len(cycles) == 0:
+            return dict.fromkeys(edges, 1.0)
     costs = cycle_costs(fmaps, cycles)
     if not np.isfinite(costs).all():
         a, b, c = cycles[np.flatnonzero(~np.isfinite(costs))[0]]
@@ -158,14 +162,14 @@ def voting_weights(
         # the costs by a power of two (exact) so the LP's coefficients stay near 1.
         costs = np.ldexp(costs, -int(np.round(np.log2(costs.max()))))
     rows = np.repeat(np.arange(len(cycles)), 3)
-    cols = _edge_index(edges, cycles).ravel()
+    cols = idx.ravel()
     # linprog wants A_ub x <= b_ub, so the cycle constraints are negated.
     A = sp.csr_matrix((-np.ones(len(cols)), (rows, cols)), shape=(len(cycles), len(edges)))
     bounds = np.where(trust[:, None], [0.0, 0.0], [0.0, np.inf])
     res = linprog(np.ones(len(edges)), A_ub=A, b_ub=-costs, bounds=bounds, method="highs")
     if res.status != 0:
         raise RuntimeError(f"consistency voting LP failed: {res.message}")
-    x = np.where(trust, 0.0, res.x)
+    x = res.x
     in_cycle = np.zeros(len(edges), dtype=bool)
     in_cycle[cols] = True
     xc = x[in_cycle & ~trust]
