@@ -978,7 +978,10 @@ def test_rank_deficient_samples_name_the_shape(shapes):
     blind = Shape(s.mesh, Basis(s.basis.evals, evecs, s.basis.mass), s.samples)
     from czo.sync.encode import sample_pinv
 
-    with pytest.raises(MeshError, match=r"shape 'shape_00'.*\(condition number [\d.e+]+ > 100\)"):
+    # The column is exactly 0, so the Gram matrix's smallest eigenvalue is 0 or a rounding
+    # error of either sign, depending on the LAPACK build: "inf" or a huge number.
+    cond = r"(?:[\d.e+]+|inf)"
+    with pytest.raises(MeshError, match=rf"shape 'shape_00'.*\(condition number {cond} > 100\)"):
         sample_pinv(blind, K_FINAL)
     np.testing.assert_allclose(
         sample_pinv(s, K_FINAL), np.linalg.pinv(s.basis.evecs[s.samples, :K_FINAL]), atol=1e-10

@@ -419,7 +419,17 @@ class TwoLevelPreconditioner:
         self._global = G
         T /= np.sqrt(np.bincount(cluster, minlength=nc)[cluster])[:, None, None]
         self.T, self.cluster, self.n_clusters = T, cluster, nc
-        self._T_apply = T.astype(op.dtype, copy=False)  # what M R multiplies by
+        # What M R multiplies by: per cluster its shapes' T_i stacked ((|c| k, k)), so that
+        # restriction and prolongation are one product per cluster, each cluster on one
+        # thread (one product per shape: 0.076 s of a 0.2 s application at 1000 shapes,
+        # k = 100, 99 columns; per cluster 0.061 s).
+        self._members = [np.flatnonzero(cluster == c) for c in range(nc)]
+        self._T_stack = [T[idx].reshape(-1, k).astype(op.dtype) for idx in self._members]
+        sizes = np.cumsum([0] + [len(idx) for idx in self._members])
+        threads = len(rows.bounds) - 1
+        # Clusters split over the threads by their number of shapes.
+        self._cluster_bounds = np.searchsorted(sizes, np.linspace(0, n, threads + 1)).clip(0, nc)
+        self._cluster_bounds[0], self._cluster_bounds[-1] = 0, nc
         # Coarse matrix P_c^T W P_c, block (c, d) = sum of T_a^T W_ab T_b over a in c, b in d,
         # in batches of blocks, the batches' products and sums on the threads, added in
         # batch order (the same matrix whatever the threads).
@@ -482,32 +492,33 @@ class TwoLevelPreconditioner:
         """``M R`` for ``R (N, a)``, split over the operator's row blocks and threads."""
         n, k, nc = self.op.n, self.op.k, self.n_clusters
         R3 = np.ascontiguousarray(R, dtype=self.dinv.dtype).reshape(n, k, -1)
+        a = R3.shape[2]
         out = np.empty_like(R3)
-        rows, T = self.op.rows, self._T_apply
+        rows = self.op.rows
+        by_cluster = RowBlocks(self._cluster_bounds, rows.pool)
+        rows.map(lambda lo, hi: np.matmul(self.dinv[lo:hi], R3[lo:hi], out=out[lo:hi]))
+        r = np.empty((nc, k, a))
 
-        def restrict(lo: int, hi: int) -> np.ndarray:
-            np.matmul(self.dinv[lo:hi], R3[lo:hi], out=out[lo:hi])
-            r = np.zeros((nc, k, R3.shape[2]))
-            for i in range(lo, hi):
-                r[self.cluster[i]] += T[i].T @ R3[i]
-            return r
+        def restrict(lo: int, hi: int) -> None:
+            for c in range(lo, hi):
+                idx = self._members[c]
+                r[c] = self._T_stack[c].T @ R3[idx].reshape(-1, a)
 
-        parts = rows.map(restrict)
-        r = sum(parts[1:], parts[0]).reshape(nc * k, -1)
-        cols = np.linspace(0, r.shape[1], len(rows.bounds)).round().astype(np.int64)
-        z = np.empty_like(r)
-
-        def solve(lo: int, hi: int) -> None:
-            z[:, lo:hi] = sla.cho_solve(self.factor, r[:, lo:hi], check_finite=False)
-
-        RowBlocks(cols, rows.pool).map(solve)
-        z3 = z.reshape(nc, k, -1).astype(out.dtype)
+        by_cluster.map(restrict)
+        # On this thread with the BLAS threads of the row blocks: SciPy's LAPACK wrappers
+        # hold the GIL, so one solve per thread ran one after the other (1000 shapes, 3300
+        # coarse unknowns, 99 columns: 0.094 s on two Python threads, 0.053 s on two BLAS
+        # threads).
+        with threadpool_limits(max(1, len(rows.bounds) - 1)):
+            z = sla.cho_solve(self.factor, r.reshape(nc * k, a), check_finite=False)
+        z3 = z.reshape(nc, k, a).astype(out.dtype)
 
         def prolong(lo: int, hi: int) -> None:
-            for i in range(lo, hi):
-                out[i] += T[i] @ z3[self.cluster[i]]
+            for c in range(lo, hi):
+                idx = self._members[c]
+                out[idx] += (self._T_stack[c] @ z3[c]).reshape(len(idx), k, a)
 
-        rows.map(prolong)
+        by_cluster.map(prolong)
         return out.reshape(R.shape).astype(R.dtype, copy=False)
 
 
