@@ -7,7 +7,9 @@
   such tasks takes it (estimators of :mod:`czo.methods`,
   :func:`czo.geometry.shape.prepare_shapes`, :func:`czo.initial_maps.network.init_network`),
   and runs them through :func:`run_tasks` or a :class:`Runner`, with BLAS limited to one
-  thread per task so that pools never stack.
+  thread per task so that pools never stack.  One exception to the thread pool: the
+  eigenbases of :func:`~czo.geometry.shape.prepare_shapes`, whose solver holds the GIL,
+  run in worker processes when they are enough work.
 * ``n_jobs`` -- threads inside ONE nearest-neighbour search
   (:func:`czo.maps.knn.nearest_neighbors` and the functions that end in one, e.g.
   :func:`czo.maps.convert.p2p_from_fmap`, :func:`czo.sync.zoomout.zoomout`,

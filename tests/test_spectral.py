@@ -81,3 +81,52 @@ def test_eigensolver_failure_names_the_mesh(monkeypatch):
     mesh = dataclasses.replace(sphere_mesh(500), name="stalled_sphere")
     with pytest.raises(ValueError, match="stalled_sphere: the eigensolver failed.*robust"):
         compute_basis(mesh, 10, cache=False)
+
+
+def test_bases_in_worker_processes_equal_the_threads_and_keep_warnings(monkeypatch, tmp_path):
+    import warnings
+
+    import czo.geometry.shape as shape_module
+    from czo.geometry.mesh import Mesh
+    from czo.geometry.shape import prepare_shapes
+
+    base = sphere_mesh(600, seed=2)
+    # A second, disconnected piece: compute_basis warns, and the warning must reach the caller.
+    loose = sphere_mesh(60, seed=3)
+    two = Mesh(
+        np.vstack([base.vertices, 0.05 * loose.vertices + 3.0]),
+        np.vstack([base.faces, loose.faces + base.n_vertices]),
+        name="two_pieces",
+    )
+    meshes = [sphere_mesh(500 + 50 * t, seed=t) for t in range(3)] + [two]
+    monkeypatch.setattr(shape_module, "PROCESS_MIN_WORK", 10**18)
+    with warnings.catch_warnings(record=True) as in_threads:
+        warnings.simplefilter("always")
+        threads = prepare_shapes(meshes, 12, n_samples=100, cache=tmp_path / "a")
+    monkeypatch.setattr(shape_module, "PROCESS_MIN_WORK", 1)
+    calls = []
+    in_workers = shape_module._prepare_in_processes
+
+    def spy(*args):
+        calls.append(args)
+        yield from in_workers(*args)
+
+    monkeypatch.setattr(shape_module, "_prepare_in_processes", spy)
+    assert shape_module._in_processes([s.mesh for s in threads], 12, "cotan", False)
+    with warnings.catch_warnings(record=True) as in_processes:
+        warnings.simplefilter("always")
+        processes = prepare_shapes(meshes, 12, n_samples=100, cache=tmp_path / "b")
+    assert len(calls) == 1
+    for a, b in zip(threads, processes, strict=True):
+        assert a.name == b.name
+        np.testing.assert_array_equal(a.basis.evecs, b.basis.evecs)
+        np.testing.assert_array_equal(a.basis.evals, b.basis.evals)
+        np.testing.assert_array_equal(a.samples, b.samples)
+    pieces = [str(w.message) for w in in_processes if "connected components" in str(w.message)]
+    assert pieces == [
+        str(w.message) for w in in_threads if "connected components" in str(w.message)
+    ]
+    assert len(pieces) == 1 and pieces[0].startswith("two_pieces: 2 connected components")
+    # The worker processes wrote the cache; with every basis cached, no processes are started.
+    assert len(list((tmp_path / "b").glob("*.npz"))) == 4
+    assert not shape_module._in_processes([s.mesh for s in processes], 12, "cotan", tmp_path / "b")

@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable, Sequence
+import warnings
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
+from joblib import Parallel, delayed
+from threadpoolctl import threadpool_limits
 
 from czo.geometry.mesh import Mesh, as_mesh, unit_area
 from czo.geometry.sampling import farthest_point_sampling
-from czo.geometry.spectral import Basis, compute_basis
+from czo.geometry.spectral import Basis, basis_in_cache, compute_basis
 from czo.io.meshes import load_mesh
-from czo.parallel import iter_tasks
+from czo.parallel import iter_tasks, n_cores
 from czo.validation import check_indices
 
 
@@ -100,6 +104,11 @@ def prepare_shapes(
     seed : seed of the first sample.
     laplacian, cache : see :func:`czo.geometry.spectral.compute_basis`.
     executor, progress : see :func:`czo.parallel.iter_tasks`; ``progress`` wraps the results.
+        With the default ``executor=None``, bases that are not cached and add up to at
+        least :data:`PROCESS_MIN_WORK` (``vertices x k``) are computed in ``n_cores()``
+        worker processes (joblib's loky executor), smaller jobs in threads; the shapes
+        are the same to the last bit either way, and the workers' warnings are raised
+        here.
 
     Raises
     ------
@@ -113,14 +122,61 @@ def prepare_shapes(
     ):
         raise ValueError(f"n_samples must be an integer >= 1 or None, got {n_samples!r}")
     unit = [_as_unit_mesh(m, t) for t, m in enumerate(meshes)]
-
-    def one(mesh: Mesh) -> Shape:
-        basis = compute_basis(mesh, k, laplacian=laplacian, cache=cache)
-        if n_samples is None or n_samples >= mesh.n_vertices:
-            samples = np.arange(mesh.n_vertices)
-        else:
-            samples = farthest_point_sampling(mesh.vertices, n_samples, seed=seed)
-        return Shape(mesh, basis, samples)
-
-    results = iter_tasks(one, unit, executor)
+    args = (k, n_samples, seed, laplacian, cache)
+    if executor is None and _in_processes(unit, k, laplacian, cache):
+        results = _prepare_in_processes(unit, args)
+    else:
+        # A partial, not a closure, so that a process pool can pickle the task.
+        task = partial(
+            _prepare_one, k=k, n_samples=n_samples, seed=seed, laplacian=laplacian, cache=cache
+        )
+        results = iter_tasks(task, unit, executor)
     return list(progress(results) if progress is not None else results)
+
+
+PROCESS_MIN_WORK = 5_000_000
+"""Least ``vertices x k``, summed over the shapes whose basis is not cached, for which
+:func:`prepare_shapes` (default executor) computes the bases in worker processes.  ARPACK's
+wrapper holds the GIL, so threads did not run in parallel: 8 shapes of 2000 vertices at
+``k = 100`` took 2.44 s serially, 2.35 s on two threads and 1.25 s in two processes.  A
+worker process takes about a second to start, which is why small jobs stay in threads."""
+
+
+def _prepare_one(
+    mesh: Mesh, k: int, n_samples: int | None, seed: int, laplacian: str, cache
+) -> Shape:
+    basis = compute_basis(mesh, k, laplacian=laplacian, cache=cache)
+    if n_samples is None or n_samples >= mesh.n_vertices:
+        samples = np.arange(mesh.n_vertices)
+    else:
+        samples = farthest_point_sampling(mesh.vertices, n_samples, seed=seed)
+    return Shape(mesh, basis, samples)
+
+
+def _in_processes(meshes: Sequence[Mesh], k: int, laplacian: str, cache) -> bool:
+    """Whether the bases to compute are enough work for worker processes."""
+    if n_cores() < 2 or len(meshes) < 2:
+        return False
+    todo = [m for m in meshes if not basis_in_cache(m, k, laplacian=laplacian, cache=cache)]
+    return len(todo) >= 2 and sum(m.n_vertices for m in todo) * k >= PROCESS_MIN_WORK
+
+
+def _prepare_recording(mesh: Mesh, args: tuple) -> tuple[Shape, list]:
+    """:func:`_prepare_one` in a worker process (one BLAS thread), with the warnings it
+    raised, so that the caller re-raises them where its user sees and filters them."""
+    with warnings.catch_warnings(record=True) as caught, threadpool_limits(1):
+        warnings.simplefilter("always")
+        shape = _prepare_one(mesh, *args)
+    return shape, [(str(w.message), w.category) for w in caught]
+
+
+def _prepare_in_processes(meshes: Sequence[Mesh], args: tuple) -> Iterator[Shape]:
+    """The shapes in order, computed in ``n_cores()`` worker processes (joblib's loky
+    executor: workers reused across calls, and a script without an ``if __name__ ==
+    "__main__"`` guard is not run again in them)."""
+    workers = min(n_cores(), len(meshes))
+    tasks = (delayed(_prepare_recording)(mesh, args) for mesh in meshes)
+    for shape, caught in Parallel(workers, backend="loky", return_as="generator")(tasks):
+        for message, category in caught:
+            warnings.warn(message, category, stacklevel=3)
+        yield shape

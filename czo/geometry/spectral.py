@@ -38,7 +38,7 @@ from czo.geometry.laplacian import laplacian_and_mass
 from czo.geometry.mesh import Mesh, face_areas, mesh_hash, vertex_components
 from czo.io.atomic import atomic_write, unwritable_reason
 
-__all__ = ["Basis", "compute_basis", "default_cache_dir", "CACHE_VERSION"]
+__all__ = ["Basis", "compute_basis", "basis_in_cache", "default_cache_dir", "CACHE_VERSION"]
 
 CACHE_VERSION = 2
 
@@ -219,6 +219,23 @@ def _write_entry(path: Path, header: dict, basis: Basis) -> None:
     )
 
 
+def _cache_entry(mesh: Mesh, k: int, laplacian: str, cache: bool | str | os.PathLike):
+    """Path and header of the cache entry of ``mesh``'s basis (``cache`` not ``False``)."""
+    cache_dir = default_cache_dir() if cache is True else Path(cache)
+    full_hash = mesh_hash(mesh.vertices, mesh.faces)
+    path = cache_dir / f"basis-v{CACHE_VERSION}-{laplacian}-k{k}-{full_hash[:32]}.npz"
+    header = {"version": CACHE_VERSION, "kind": laplacian, "k": k, "mesh_hash": full_hash}
+    return path, header
+
+
+def basis_in_cache(
+    mesh: Mesh, k: int, *, laplacian: str = "cotan", cache: bool | str | os.PathLike = True
+) -> bool:
+    """Whether :func:`compute_basis` would find an entry for ``mesh`` in the cache (its
+    file exists; it is checked when read)."""
+    return cache is not False and _cache_entry(mesh, int(k), laplacian, cache)[0].is_file()
+
+
 def compute_basis(
     mesh: Mesh,
     k: int = 100,
@@ -255,10 +272,7 @@ def compute_basis(
     keep = _main_component(mesh, name)
     if cache is False:
         return _solve_mesh(mesh, k, laplacian, keep, name)
-    cache_dir = default_cache_dir() if cache is True else Path(cache)
-    full_hash = mesh_hash(mesh.vertices, mesh.faces)
-    path = cache_dir / f"basis-v{CACHE_VERSION}-{laplacian}-k{k}-{full_hash[:32]}.npz"
-    header = {"version": CACHE_VERSION, "kind": laplacian, "k": k, "mesh_hash": full_hash}
+    path, header = _cache_entry(mesh, k, laplacian, cache)
     if path.is_file():
         basis, why = _read_entry(path, header, mesh.n_vertices, k)
         if basis is not None:
