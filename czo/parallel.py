@@ -28,6 +28,7 @@ task results on the workers, so a per-edge task receives only its two shapes' da
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from typing import Any, Protocol
@@ -35,7 +36,7 @@ from typing import Any, Protocol
 from threadpoolctl import threadpool_limits
 
 __all__ = ["Runner", "LocalRunner", "runner_for", "is_dask_client", "iter_tasks", "run_tasks"]
-__all__ += ["n_cores"]
+__all__ += ["iter_in_processes", "n_cores"]
 
 
 class Runner(Protocol):
@@ -129,6 +130,36 @@ def iter_tasks(fn: Callable, items: Sequence, executor: Executor | Any | None = 
 def run_tasks(fn: Callable, items: Sequence, executor: Executor | Any | None = None) -> list:
     """``list(iter_tasks(...))``."""
     return list(iter_tasks(fn, items, executor))
+
+
+def _recording(fn: Callable, args: tuple) -> tuple[Any, list]:
+    """``fn(*args)`` with one BLAS thread and the warnings it raised (run in a worker)."""
+    with warnings.catch_warnings(record=True) as caught, threadpool_limits(1):
+        warnings.simplefilter("always")
+        value = fn(*args)
+    return value, [(str(w.message), w.category) for w in caught]
+
+
+def iter_in_processes(fn: Callable, arg_tuples: Sequence[tuple]) -> Iterator:
+    """Yield ``fn(*args)`` for every ``args`` in order, computed in ``n_cores()`` worker
+    processes, for work whose library calls hold the GIL (threads would run it one task
+    after the other).
+
+    The workers are joblib's loky executor: reused across calls (one starts in about a
+    second), one BLAS thread each, and a script without an ``if __name__ == "__main__"``
+    guard is not run again in them.  ``fn`` and the arguments must pickle (a module-level
+    function or a :func:`functools.partial` of one).  Warnings raised in a worker are
+    raised again here, where the caller sees and filters them.
+    """
+    from joblib import Parallel, delayed
+
+    arg_tuples = list(arg_tuples)
+    workers = max(1, min(n_cores(), len(arg_tuples)))
+    tasks = (delayed(_recording)(fn, args) for args in arg_tuples)
+    for value, caught in Parallel(workers, backend="loky", return_as="generator")(tasks):
+        for message, category in caught:
+            warnings.warn(message, category, stacklevel=3)
+        yield value
 
 
 def n_cores() -> int:

@@ -270,3 +270,28 @@ def test_part_turned_about_its_axis_is_caught_by_the_distortion(pair):
     assert orientation_score(rev, disc) < 0.1
     assert score_from_measures(rev, disc, dist) > FLAG_SCORE
     assert score_from_measures(rev_t, disc_t, dist_t) < FLAG_SCORE / 3
+
+
+def test_probes_in_worker_processes_equal_the_threads(pair, monkeypatch):
+    import dataclasses
+
+    import czo.evaluation.quality as quality
+
+    _, shapes, _ = pair
+    meshes, bases = [s.mesh for s in shapes], [s.basis for s in shapes]
+    monkeypatch.setattr(quality, "PROBE_PROCESS_MIN", 10**18)
+    in_threads = quality.network_probes(meshes, bases, [1, 0])  # one BLAS thread, as workers
+    calls = []
+    in_workers = quality.iter_in_processes
+
+    def spy(fn, args):
+        calls.append(fn)
+        return in_workers(fn, args)
+
+    monkeypatch.setattr(quality, "iter_in_processes", spy)
+    monkeypatch.setattr(quality, "PROBE_PROCESS_MIN", 1)
+    in_processes = quality.network_probes(meshes, bases, [1, 0])
+    assert calls == [quality_probe]
+    for a, b in zip(in_threads, in_processes, strict=True):
+        for f in dataclasses.fields(a):
+            np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name))

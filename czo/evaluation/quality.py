@@ -59,7 +59,7 @@ from czo.geometry.mesh import Mesh
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis
 from czo.maps.result import MapResult
-from czo.parallel import runner_for
+from czo.parallel import iter_in_processes, n_cores, runner_for
 
 __all__ = [
     "QualityProbe",
@@ -585,6 +585,12 @@ def validate_quality(
     }
 
 
+PROBE_PROCESS_MIN = 20_000
+"""Least number of vertices, over the shapes probed, for which :func:`network_probes`
+(default executor) runs in worker processes: a worker takes about a second to start, a
+probe about 0.35 s per 5000 vertices."""
+
+
 def network_probes(
     meshes: Sequence[Mesh],
     bases: Sequence[Basis],
@@ -592,7 +598,19 @@ def network_probes(
     executor: Executor | Any | None = None,
 ) -> list[QualityProbe]:
     """:func:`quality_probe` of the given shapes (default settings), one task per shape
-    (:func:`czo.parallel.runner_for`: an executor, a Dask client, default a thread pool)."""
+    (:func:`czo.parallel.runner_for`: an executor, a Dask client).  By default in worker
+    processes (:func:`czo.parallel.iter_in_processes`) when the shapes have at least
+    :data:`PROBE_PROCESS_MIN` vertices in all, else in a thread pool: the probe's Dijkstra
+    solves and loops hold the GIL (8 FAUST_r shapes: 2.9-3.05 s on one thread, 2.7-2.96 s
+    on two)."""
+    shapes = list(shapes)
+    if (
+        executor is None
+        and n_cores() > 1
+        and len(shapes) > 1
+        and sum(meshes[s].n_vertices for s in shapes) >= PROBE_PROCESS_MIN
+    ):
+        return list(iter_in_processes(quality_probe, [(meshes[s], bases[s]) for s in shapes]))
     with runner_for(executor) as run:
         return run.gather([run.submit(quality_probe, meshes[s], bases[s]) for s in shapes])
 

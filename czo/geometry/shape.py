@@ -3,21 +3,18 @@
 from __future__ import annotations
 
 import os
-import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, replace
 from functools import partial
 
 import numpy as np
-from joblib import Parallel, delayed
-from threadpoolctl import threadpool_limits
 
 from czo.geometry.mesh import Mesh, as_mesh, unit_area
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis, basis_in_cache, compute_basis
 from czo.io.meshes import load_mesh
-from czo.parallel import iter_tasks, n_cores
+from czo.parallel import iter_in_processes, iter_tasks, n_cores
 from czo.validation import check_indices
 
 
@@ -161,22 +158,7 @@ def _in_processes(meshes: Sequence[Mesh], k: int, laplacian: str, cache) -> bool
     return len(todo) >= 2 and sum(m.n_vertices for m in todo) * k >= PROCESS_MIN_WORK
 
 
-def _prepare_recording(mesh: Mesh, args: tuple) -> tuple[Shape, list]:
-    """:func:`_prepare_one` in a worker process (one BLAS thread), with the warnings it
-    raised, so that the caller re-raises them where its user sees and filters them."""
-    with warnings.catch_warnings(record=True) as caught, threadpool_limits(1):
-        warnings.simplefilter("always")
-        shape = _prepare_one(mesh, *args)
-    return shape, [(str(w.message), w.category) for w in caught]
-
-
 def _prepare_in_processes(meshes: Sequence[Mesh], args: tuple) -> Iterator[Shape]:
-    """The shapes in order, computed in ``n_cores()`` worker processes (joblib's loky
-    executor: workers reused across calls, and a script without an ``if __name__ ==
-    "__main__"`` guard is not run again in them)."""
-    workers = min(n_cores(), len(meshes))
-    tasks = (delayed(_prepare_recording)(mesh, args) for mesh in meshes)
-    for shape, caught in Parallel(workers, backend="loky", return_as="generator")(tasks):
-        for message, category in caught:
-            warnings.warn(message, category, stacklevel=3)
-        yield shape
+    """The shapes in order, computed in worker processes
+    (:func:`czo.parallel.iter_in_processes`)."""
+    return iter_in_processes(_prepare_one, [(mesh, *args) for mesh in meshes])
