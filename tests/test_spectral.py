@@ -105,18 +105,18 @@ def test_bases_in_worker_processes_equal_the_threads_and_keep_warnings(monkeypat
         threads = prepare_shapes(meshes, 12, n_samples=100, cache=tmp_path / "a")
     monkeypatch.setattr(shape_module, "PROCESS_MIN_WORK", 1)
     calls = []
-    in_workers = shape_module._prepare_in_processes
+    in_workers = shape_module.iter_in_processes
 
-    def spy(*args):
-        calls.append(args)
-        yield from in_workers(*args)
+    def spy(fn, arg_tuples):
+        calls.append(len(arg_tuples))
+        return in_workers(fn, arg_tuples)
 
-    monkeypatch.setattr(shape_module, "_prepare_in_processes", spy)
+    monkeypatch.setattr(shape_module, "iter_in_processes", spy)
     assert shape_module._in_processes([s.mesh for s in threads], 12, "cotan", False)
     with warnings.catch_warnings(record=True) as in_processes:
         warnings.simplefilter("always")
         processes = prepare_shapes(meshes, 12, n_samples=100, cache=tmp_path / "b")
-    assert len(calls) == 1
+    assert calls == [4]
     for a, b in zip(threads, processes, strict=True):
         assert a.name == b.name
         np.testing.assert_array_equal(a.basis.evecs, b.basis.evecs)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, replace
 from functools import partial
@@ -119,14 +119,13 @@ def prepare_shapes(
     ):
         raise ValueError(f"n_samples must be an integer >= 1 or None, got {n_samples!r}")
     unit = [_as_unit_mesh(m, t) for t, m in enumerate(meshes)]
-    args = (k, n_samples, seed, laplacian, cache)
+    # A partial, not a closure: worker processes (and a user's process pool) pickle it.
+    task = partial(
+        _prepare_one, k=k, n_samples=n_samples, seed=seed, laplacian=laplacian, cache=cache
+    )
     if executor is None and _in_processes(unit, k, laplacian, cache):
-        results = _prepare_in_processes(unit, args)
+        results = iter_in_processes(task, [(mesh,) for mesh in unit])
     else:
-        # A partial, not a closure, so that a process pool can pickle the task.
-        task = partial(
-            _prepare_one, k=k, n_samples=n_samples, seed=seed, laplacian=laplacian, cache=cache
-        )
         results = iter_tasks(task, unit, executor)
     return list(progress(results) if progress is not None else results)
 
@@ -156,9 +155,3 @@ def _in_processes(meshes: Sequence[Mesh], k: int, laplacian: str, cache) -> bool
         return False
     todo = [m for m in meshes if not basis_in_cache(m, k, laplacian=laplacian, cache=cache)]
     return len(todo) >= 2 and sum(m.n_vertices for m in todo) * k >= PROCESS_MIN_WORK
-
-
-def _prepare_in_processes(meshes: Sequence[Mesh], args: tuple) -> Iterator[Shape]:
-    """The shapes in order, computed in worker processes
-    (:func:`czo.parallel.iter_in_processes`)."""
-    return iter_in_processes(_prepare_one, [(mesh, *args) for mesh in meshes])
