@@ -7,9 +7,10 @@
   such tasks takes it (estimators of :mod:`czo.methods`,
   :func:`czo.geometry.shape.prepare_shapes`, :func:`czo.initial_maps.network.init_network`),
   and runs them through :func:`run_tasks` or a :class:`Runner`, with BLAS limited to one
-  thread per task so that pools never stack.  One exception to the thread pool: the
-  eigenbases of :func:`~czo.geometry.shape.prepare_shapes`, whose solver holds the GIL,
-  run in worker processes when they are enough work.
+  thread per task so that pools never stack.  Two exceptions to the default thread pool,
+  for work that holds the GIL: the eigenbases of :func:`~czo.geometry.shape.prepare_shapes`
+  and the probes of :func:`~czo.evaluation.quality.network_probes` run in worker processes
+  (:func:`iter_in_processes`) when they are enough work.
 * ``n_jobs`` -- threads inside ONE nearest-neighbour search
   (:func:`czo.maps.knn.nearest_neighbors` and the functions that end in one, e.g.
   :func:`czo.maps.convert.p2p_from_fmap`, :func:`czo.sync.zoomout.zoomout`,

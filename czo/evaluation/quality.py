@@ -601,8 +601,8 @@ def network_probes(
     (:func:`czo.parallel.runner_for`: an executor, a Dask client).  By default in worker
     processes (:func:`czo.parallel.iter_in_processes`) when the shapes have at least
     :data:`PROBE_PROCESS_MIN` vertices in all, else in a thread pool: the probe's Dijkstra
-    solves and loops hold the GIL (8 FAUST_r shapes: 2.9-3.05 s on one thread, 2.7-2.96 s
-    on two)."""
+    solves and loops hold the GIL (8 FAUST_r shapes: 2.9-3.05 s on one thread, 2.65-2.96
+    s on two, 1.68 s in two processes)."""
     shapes = list(shapes)
     if (
         executor is None
