@@ -133,12 +133,17 @@ def run_tasks(fn: Callable, items: Sequence, executor: Executor | Any | None = N
     return list(iter_tasks(fn, items, executor))
 
 
-def _recording(fn: Callable, args: tuple) -> tuple[Any, list]:
-    """``fn(*args)`` with one BLAS thread and the warnings it raised (run in a worker)."""
+def _recording(fn: Callable, args: tuple) -> tuple[bool, Any, list]:
+    """``fn(*args)`` with one BLAS thread, in a worker: ``(True, value, warnings)``, or
+    ``(False, exception, warnings)`` when it raised (so the caller can tell the task's own
+    error from a failure of the pool)."""
     with warnings.catch_warnings(record=True) as caught, threadpool_limits(1):
         warnings.simplefilter("always")
-        value = fn(*args)
-    return value, [(str(w.message), w.category) for w in caught]
+        try:
+            ok, value = True, fn(*args)
+        except Exception as exc:
+            ok, value = False, exc
+    return ok, value, [(str(w.message), w.category) for w in caught]
 
 
 def iter_in_processes(fn: Callable, arg_tuples: Sequence[tuple]) -> Iterator:
@@ -150,16 +155,39 @@ def iter_in_processes(fn: Callable, arg_tuples: Sequence[tuple]) -> Iterator:
     second), one BLAS thread each, and a script without an ``if __name__ == "__main__"``
     guard is not run again in them.  ``fn`` and the arguments must pickle (a module-level
     function or a :func:`functools.partial` of one).  Warnings raised in a worker are
-    raised again here, where the caller sees and filters them.
+    raised again here, where the caller sees and filters them, and so is an exception
+    raised by ``fn``.  When the pool itself fails (its workers cannot start, one is killed,
+    e.g. by the out-of-memory killer, or a result cannot be sent back), a
+    :class:`RuntimeWarning` says so and the tasks not yet yielded run in this process, one
+    after the other.
     """
     from joblib import Parallel, delayed
 
     arg_tuples = list(arg_tuples)
     workers = max(1, min(n_cores(), len(arg_tuples)))
     tasks = (delayed(_recording)(fn, args) for args in arg_tuples)
-    for value, caught in Parallel(workers, backend="loky", return_as="generator")(tasks):
+
+    def pool() -> Iterator:  # started by the first next(), inside the try below
+        yield from Parallel(workers, backend="loky", return_as="generator")(tasks)
+
+    results = pool()
+    for done in range(len(arg_tuples)):
+        try:
+            ok, value, caught = next(results)
+        except Exception as exc:  # the pool's: a task's own error comes back as a value
+            first = (str(exc).strip().splitlines() or [""])[0]
+            warnings.warn(
+                f"worker processes failed ({type(exc).__name__}: {first}); the "
+                f"{len(arg_tuples) - done} tasks left run in this process",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            yield from (fn(*args) for args in arg_tuples[done:])
+            return
         for message, category in caught:
             warnings.warn(message, category, stacklevel=3)
+        if not ok:
+            raise value
         yield value
 
 

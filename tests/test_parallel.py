@@ -1,0 +1,54 @@
+"""czo.parallel: tasks in worker processes (errors, warnings, a failing pool)."""
+
+import os
+import warnings
+
+import pytest
+
+from czo.parallel import iter_in_processes, n_cores
+
+needs_two_cores = pytest.mark.skipif(n_cores() < 2, reason="worker processes need 2 cores")
+
+
+def _square(x: int, parent: int) -> tuple[int, bool]:
+    """``x**2`` and whether it ran in a worker; a warning on odd ``x``, an error on 13."""
+    if x == 13:
+        raise ValueError(f"task {x} refuses")
+    if x % 2:
+        warnings.warn(f"odd {x}", UserWarning, stacklevel=1)
+    return x * x, os.getpid() != parent
+
+
+def _dies_in_a_worker(x: int, parent: int) -> tuple[int, bool]:
+    """Ends its worker process abruptly on ``x == 2`` (as the out-of-memory killer would)."""
+    if x == 2 and os.getpid() != parent:
+        os._exit(3)
+    return x * x, os.getpid() != parent
+
+
+@needs_two_cores
+def test_results_in_order_from_worker_processes_with_their_warnings():
+    with pytest.warns(UserWarning) as caught:
+        out = list(iter_in_processes(_square, [(x, os.getpid()) for x in range(6)]))
+    assert [v for v, _ in out] == [0, 1, 4, 9, 16, 25]
+    assert all(in_worker for _, in_worker in out)
+    assert sorted(str(w.message) for w in caught) == ["odd 1", "odd 3", "odd 5"]
+
+
+@needs_two_cores
+def test_a_task_error_is_raised_as_itself_and_not_rerun():
+    with pytest.raises(ValueError, match="task 13 refuses"), warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no fallback warning
+        list(iter_in_processes(_square, [(x, os.getpid()) for x in (2, 13, 4)]))
+
+
+@needs_two_cores
+def test_a_killed_worker_leaves_the_remaining_tasks_to_this_process():
+    args = [(x, os.getpid()) for x in range(5)]
+    with pytest.warns(RuntimeWarning, match="worker processes failed.*run in this process"):
+        out = list(iter_in_processes(_dies_in_a_worker, args))
+    assert [v for v, _ in out] == [0, 1, 4, 9, 16]
+    assert not out[2][1]  # the task that killed its worker ran here
+    # The next call gets working processes again.
+    again = list(iter_in_processes(_square, [(x, os.getpid()) for x in (2, 4)]))
+    assert again == [(4, True), (16, True)]
