@@ -29,13 +29,17 @@ Writes ``OUT/scale.json`` (shape below, kept stable so that runs compare over ti
 
     {"runs": [{"n_shapes", "n_vertices", "n_edges", "seconds": {"bases", "encode", "voting",
                "latent", "nn", "total"}, "peak_rss_gb", "error_initial", "error",
-               "latent_per_k": {k: seconds}}],
+               "latent_per_k": {k: seconds}, "peak_rss_all_gb"}],
      "latent_only": [{"n_shapes", "k", "seconds", "peak_rss_gb", "cpu_seconds",
-                      "iterations", "dtype"}]}
+                      "iterations", "dtype", "peak_rss_all_gb"}]}
 
+``peak_rss_gb`` is the run's own process (``ru_maxrss``); ``peak_rss_all_gb`` the peak of
+that process's and its worker processes' resident memory summed (the eigenbases run in one
+worker process per core), sampled every 0.1 s: what the run needs of the machine.
 (``latent_per_k``, ``cpu_seconds``, ``iterations`` and ``dtype`` were added after the first
-runs; the other keys keep their meaning.  Since session 4 ``latent_per_k`` sums the
-iterations at each ``k``, ``k_final``'s three final iterations included.)
+runs, ``peak_rss_all_gb`` in session 11; the other keys keep their meaning.  Since session 4
+``latent_per_k`` sums the iterations at each ``k``, ``k_final``'s three final iterations
+included.)
 
 Usage: ``python bench/bench_scale.py --out bench_out [--sizes 10,100,1000]
 [--latent-sizes 1000,10000] [--latent-dtype float32]``.  Timings depend on the machine (the
@@ -46,9 +50,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
@@ -63,6 +69,7 @@ BAD_FRACTION = 0.2
 K = 100
 N_EVAL_EDGES = 300
 N_EVAL_POINTS = 200
+SAMPLE_S = 0.1  # period of the memory sampling of a run's processes
 
 
 def _peak_rss_gb() -> float:
@@ -204,17 +211,59 @@ def run_latent(n_shapes: int, dtype: str, seed: int = 0) -> dict:
     }
 
 
+def _tree_rss_bytes(root: int) -> int:
+    """Resident memory of process ``root`` and all its descendants (e.g. the worker processes
+    of the eigenbases), summed (shared pages counted in each: an upper bound); Linux."""
+    page = os.sysconf("SC_PAGE_SIZE")
+    parent, rss = {}, {}
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry.name}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()  # after the command name
+        except OSError:  # the process ended meanwhile
+            continue
+        parent[int(entry.name)], rss[int(entry.name)] = int(fields[1]), int(fields[21]) * page
+    tree, todo = set(), [root]
+    while todo:
+        pid = todo.pop()
+        tree.add(pid)
+        todo += [c for c, p in parent.items() if p == pid and c not in tree]
+    return sum(rss.get(pid, 0) for pid in tree)
+
+
 def _child(kind: str, n: int, dtype: str) -> dict:
-    """Run one size in a fresh interpreter (its own peak memory); its record is stdout."""
-    proc = subprocess.run(
+    """Run one size in a fresh interpreter (its own peak memory); its record is stdout, with
+    ``peak_rss_all_gb`` added: the peak of the interpreter's and its worker processes'
+    summed resident memory, sampled every :data:`SAMPLE_S` seconds."""
+    proc = subprocess.Popen(
         [sys.executable, __file__, "--child", kind, str(n), "--latent-dtype", dtype],
         stdout=subprocess.PIPE,
         text=True,
-        check=False,
     )
+    peak = [0]
+    done = threading.Event()
+
+    def sample() -> None:
+        while not done.wait(SAMPLE_S):
+            peak[0] = max(peak[0], _tree_rss_bytes(proc.pid))
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    out = proc.communicate()[0]
+    done.set()
+    sampler.join()
     if proc.returncode != 0:
         raise RuntimeError(f"{kind} run with {n} shapes failed (exit {proc.returncode})")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    record = json.loads(out.strip().splitlines()[-1])
+    record["peak_rss_all_gb"] = peak[0] / 1e9
+    return record
+
+
+def _gb(value: float | None) -> str:
+    """A table cell: ``value`` GB, or a dash for records from before the key existed."""
+    return "–" if value is None else f"{value:.2f}"
 
 
 def format_tables(report: dict, cores: int) -> str:
@@ -223,8 +272,8 @@ def format_tables(report: dict, cores: int) -> str:
         f"CZO-iso end to end on generated collections ({cores} cores; seconds)",
         "",
         "| shapes | vertices | edges | bases | encode | voting | latent | nn | total | "
-        "s / shape | peak GB | error initial | error |",
-        "|" + "---|" * 13,
+        "s / shape | peak GB | peak GB, all processes | error initial | error |",
+        "|" + "---|" * 14,
     ]
     for r in report["runs"]:
         s = r["seconds"]
@@ -232,18 +281,20 @@ def format_tables(report: dict, cores: int) -> str:
             f"| {r['n_shapes']} | {r['n_vertices']} | {r['n_edges']} | {s['bases']:.1f} | "
             f"{s['encode']:.1f} | {s['voting']:.1f} | {s['latent']:.1f} | {s['nn']:.1f} | "
             f"{s['total']:.1f} | {s['total'] / r['n_shapes']:.2f} | {r['peak_rss_gb']:.2f} | "
-            f"{1e3 * r['error_initial']:.1f}e-3 | {1e3 * r['error']:.1f}e-3 |"
+            f"{_gb(r.get('peak_rss_all_gb'))} | {1e3 * r['error_initial']:.1f}e-3 | "
+            f"{1e3 * r['error']:.1f}e-3 |"
         )
     lines += ["", "Latent step alone (k = 100, cold start)", ""]
     lines += [
-        "| shapes | n k | solver data | iterations | seconds | CPU seconds | peak GB |",
-        "|---|---|---|---|---|---|---|",
+        "| shapes | n k | solver data | iterations | seconds | CPU seconds | peak GB | "
+        "peak GB, all processes |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in report["latent_only"]:
         lines.append(
             f"| {r['n_shapes']} | {r['n_shapes'] * r['k']} | {r['dtype']} | "
             f"{r['iterations']} | {r['seconds']:.1f} | {r['cpu_seconds']:.1f} | "
-            f"{r['peak_rss_gb']:.2f} |"
+            f"{r['peak_rss_gb']:.2f} | {_gb(r.get('peak_rss_all_gb'))} |"
         )
     return "\n".join(lines) + "\n"
 
