@@ -336,6 +336,10 @@ def _add(w: Path, *extra: str, out: str | None = None) -> list[str]:
     return [*args, *extra, *(["--out", str(w / out)] if out else []), "--cache", str(w / "cache")]
 
 
+def _show(w: Path) -> list[str]:
+    return ["show", str(w / "result.npz"), "shape_00", "shape_01"]
+
+
 def _new_maps(w: Path, folder: str = "maps0") -> None:
     """Maps between 'new' (a copy of shape_03) and shape_00 / shape_01 in ``w/newmaps``."""
     (w / "newmaps").mkdir()
@@ -498,6 +502,20 @@ CASES: dict[str, Case] = {
     "export all into a read-only folder": Case(
         _readonly_dir,
         lambda w: ["export", str(w / "result.npz"), "--all", "-o", str(w / "ro" / "maps")],
+    ),
+    # czo show: the picture never replaces anything but a picture
+    "show png over an input mesh": Case(
+        lambda w: ("shape_00.off", "not a PNG picture"),
+        lambda w: [*_show(w), "--png", str(_mesh(w, 0))],
+        keep=("meshes",),
+    ),
+    "show png over the result": Case(
+        lambda w: ("result.npz", "not a PNG picture"),
+        lambda w: [*_show(w), "--png", str(w / "result.npz")],
+        keep=("result.npz",),
+    ),
+    "show png in a read-only folder": Case(
+        _readonly_dir, lambda w: [*_show(w), "--png", str(w / "ro" / "sub" / "a.png")]
     ),
 }
 

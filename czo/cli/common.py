@@ -150,6 +150,46 @@ def check_out(path: Path, kind: str = "result") -> None:
         raise CLIError(f"--out {path} is read-only: refusing to replace it")
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def check_png_out(path: Path) -> None:
+    """Refuse, before any work, a picture (``--png``) that cannot or must not be written.
+
+    Its folder is created if missing (:func:`czo.viz.plot.render_meshes`), so the nearest
+    existing folder above it must be writable; an existing file is replaced only if it is a
+    PNG picture, so no input mesh, map, result or other file is ever overwritten.
+
+    Raises
+    ------
+    CLIError
+        A folder, an unwritable folder, a read-only file or a file that is not a PNG
+        picture; the message names the path.
+    """
+    if path.is_dir():
+        raise CLIError(f"--png {path} is a folder; give a file name such as map.png")
+    existing = path.parent
+    while not (existing.exists() or existing == existing.parent):
+        existing = existing.parent
+    reason = unwritable_reason(existing)
+    if reason is not None:
+        raise CLIError(f"--png {path}: the folder {existing} {reason}")
+    if not (path.exists() or path.is_symlink()):
+        return
+    try:
+        with path.open("rb") as fh:
+            is_png = fh.read(len(PNG_SIGNATURE)) == PNG_SIGNATURE
+    except OSError:
+        is_png = False
+    if not is_png:
+        raise CLIError(
+            f"--png {path} exists and is not a PNG picture: refusing to replace it "
+            "(an input file?); choose another name"
+        )
+    if not path.stat().st_mode & 0o222 or not os.access(path, os.W_OK):
+        raise CLIError(f"--png {path} is read-only: refusing to replace it")
+
+
 def check_out_folder(folder: Path) -> None:
     """Refuse, before any work, an output folder (created if missing) that cannot be written."""
     if folder.exists() and not folder.is_dir():

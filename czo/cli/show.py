@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from czo.cli.common import CLIError, load_result_mesh, map_of, shape_position
+from czo.cli.common import CLIError, check_png_out, load_result_mesh, map_of, shape_position
 from czo.datasets.described import load_dataset
 from czo.evaluation.evaluate import GroundTruth, evaluate, ground_truth_map
 from czo.evaluation.metrics import cumulative_curve
@@ -21,8 +21,9 @@ from czo.maps.result import InputMaps, MapResult
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    result, meta = read_result(args.result)
     png = Path(args.png)
+    check_png_out(png)
+    result, meta = read_result(args.result)
     if args.curves:
         if args.gt is None:
             raise CLIError("show --curves needs --gt DATASET_DIR (a folder with dataset.toml)")
