@@ -17,14 +17,18 @@ Requires ``pip install "consistent-zoomout[dask]"``.  See docs/cluster.md.
 from __future__ import annotations
 
 import copy
+import json
+import os
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-__all__ = ["DaskRunner", "dask_client", "realign"]
+__all__ = ["DaskRunner", "dask_client", "realign", "scheduler_file_address"]
 
 
 def _has_unaligned(obj: Any, depth: int = 0) -> bool:
@@ -92,11 +96,52 @@ class DaskRunner:
         wait(list(handles))
 
 
+def scheduler_file_address(path: str | os.PathLike, timeout: float | None = None) -> str:
+    """The scheduler address in a Dask scheduler file (``{"address": "tcp://..."}``).
+
+    A scheduler writes its file when it starts, so a missing file is waited for, but only
+    for ``timeout`` seconds (default: Dask's connect timeout,
+    ``distributed.comm.timeouts.connect``, 30 s), as an unreachable address is; Dask's own
+    client would wait forever, and fails with an ``AssertionError`` on a file that holds no
+    address.
+
+    Raises
+    ------
+    ValueError
+        The file did not appear in time, is not JSON or holds no ``address``; names it.
+    OSError
+        The file cannot be read (a folder, no permission).
+    """
+    if timeout is None:
+        import dask.config
+        from dask.utils import parse_timedelta
+
+        timeout = parse_timedelta(dask.config.get("distributed.comm.timeouts.connect"), "s")
+    path = Path(path)
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        if time.monotonic() >= deadline:
+            raise ValueError(f"scheduler file {path} not found (waited {timeout:g} s)")
+        time.sleep(0.1)
+    text = path.read_text(encoding="utf-8", errors="replace")
+    try:
+        address = json.loads(text).get("address") if text.strip() else None
+    except (ValueError, AttributeError):
+        address = None
+    if not isinstance(address, str) or not address:
+        raise ValueError(
+            f"scheduler file {path} holds no scheduler address (expected JSON with an "
+            "'address' such as \"tcp://host:8786\", as dask-scheduler --scheduler-file writes)"
+        )
+    return address
+
+
 @contextmanager
 def dask_client(scheduler: str) -> Iterator[Any]:
     """A client of the scheduler at ``scheduler`` (``"tcp://host:8786"``, a scheduler file
-    path ending in ``.json``), or of a new ``LocalCluster`` of ``N`` single-threaded worker
-    processes for ``"local:N"``; closed (and the local cluster stopped) on exit."""
+    path ending in ``.json``: :func:`scheduler_file_address`), or of a new ``LocalCluster``
+    of ``N`` single-threaded worker processes for ``"local:N"``; closed (and the local
+    cluster stopped) on exit."""
     try:
         from distributed import Client, LocalCluster
     except ImportError:  # pragma: no cover - depends on the installation
@@ -113,7 +158,7 @@ def dask_client(scheduler: str) -> Iterator[Any]:
         ):
             yield client
     elif scheduler.endswith(".json"):
-        with Client(scheduler_file=scheduler) as client:
+        with Client(scheduler_file_address(scheduler)) as client:
             yield client
     else:
         with Client(scheduler) as client:

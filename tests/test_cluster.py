@@ -96,3 +96,25 @@ def test_camel_gallop_on_dask_is_bit_identical(client, data_dir):
     ref = ConsistentZoomOut(**params).fit(shapes, net)
     got = ConsistentZoomOut(**params, executor=client).fit(shapes, net)
     assert_same_result(ref, got)
+
+
+def test_a_missing_or_broken_scheduler_file_fails_fast(tmp_path):
+    """Dask's client waits forever for a missing scheduler file and raises AssertionError on
+    one without an address; czo waits Dask's connect timeout and names the file."""
+    import dask.config
+
+    from czo.cluster import dask_client, scheduler_file_address
+
+    missing = tmp_path / "scheduler.json"
+    with (
+        dask.config.set({"distributed.comm.timeouts.connect": "0.3s"}),
+        pytest.raises(ValueError, match=r"scheduler\.json not found \(waited 0\.3 s\)"),
+        dask_client(str(missing)),
+    ):
+        pass
+    for text in ("{not json", '{"x": 1}', "[1]", ""):
+        missing.write_text(text)
+        with pytest.raises(ValueError, match="holds no scheduler address"):
+            scheduler_file_address(missing, timeout=0)
+    missing.write_text('{"address": "tcp://127.0.0.1:8786", "type": "Scheduler"}')
+    assert scheduler_file_address(missing, timeout=0) == "tcp://127.0.0.1:8786"
