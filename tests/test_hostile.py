@@ -914,6 +914,30 @@ def test_off_variants_read_the_same_mesh(data, tmp_path):
         np.testing.assert_array_equal(mesh.faces, ref.faces)
 
 
+def test_faces_wound_against_their_neighbours_are_reoriented(coll, tmp_path):
+    """A mesh with some faces wound the other way (a broken export) reads as the original,
+    with a warning: the orientation-aware steps (descriptor maps, the quality estimate,
+    which flagged right maps onto such a mesh as likely wrong) need consistent normals."""
+    from czo.geometry.mesh import orient_faces
+
+    ref = coll.meshes[0]
+    flip = np.random.default_rng(0).random(ref.n_faces) < 0.3
+    faces = ref.faces.copy()
+    faces[flip] = faces[flip][:, ::-1]
+    save_off(tmp_path / "mixed.off", ref.vertices, faces)
+    with pytest.warns(UserWarning, match=rf"mixed\.off: re-oriented {flip.sum()} faces"):
+        mesh = load_mesh(tmp_path / "mixed.off")
+    np.testing.assert_array_equal(mesh.faces, ref.faces)
+    # Each connected piece keeps the winding of most of its faces; wound the other way
+    # throughout, a mesh is consistent and left as it is.
+    n = ref.n_vertices
+    both, n_flipped = orient_faces(np.vstack([faces, faces[:, ::-1] + n]), 2 * n)
+    assert n_flipped == 2 * flip.sum()
+    np.testing.assert_array_equal(both, np.vstack([ref.faces, ref.faces[:, ::-1] + n]))
+    inward = ref.faces[:, ::-1]
+    assert orient_faces(inward, n)[1] == 0
+
+
 def test_sample_count_must_be_an_integer(coll):
     for bad in (0, 1.5, True):
         with pytest.raises(ValueError, match="n_samples must be an integer >= 1"):

@@ -14,7 +14,12 @@ Cleaning policy (applied by :func:`czo.io.meshes.load_mesh` and :func:`clean_mes
   mesh.  Pass ``drop_unreferenced=True`` to remove them; the kept original indices are then
   stored in :attr:`Mesh.original_index`;
 * several connected components are kept (:func:`vertex_components`); the eigenbasis is
-  computed on the largest one (:func:`czo.geometry.spectral.compute_basis`).
+  computed on the largest one (:func:`czo.geometry.spectral.compute_basis`);
+* faces whose winding disagrees with their neighbours' (two faces that run through their
+  shared edge in the same direction) are **re-oriented**, with a ``UserWarning`` giving
+  their count (:func:`orient_faces`): the vertex numbering is unchanged, and the normals
+  that the orientation-aware steps use (descriptor maps, the map quality estimate) are
+  consistent again.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
+from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from czo.errors import MeshError
 
@@ -146,6 +151,14 @@ def clean_mesh(mesh: Mesh, drop_unreferenced: bool = False, where: str | None = 
         f = f[~bad]
         if f.shape[0] == 0:
             raise MeshError(f"{where}: every face is degenerate")
+    f, n_flipped = orient_faces(f, v.shape[0])
+    if n_flipped:
+        warnings.warn(
+            f"{where}: re-oriented {n_flipped} faces whose winding disagreed with their "
+            "neighbours'",
+            UserWarning,
+            stacklevel=2,
+        )
     used = np.zeros(v.shape[0], dtype=bool)
     used[f.ravel()] = True
     original_index = mesh.original_index
@@ -163,6 +176,78 @@ def clean_mesh(mesh: Mesh, drop_unreferenced: bool = False, where: str | None = 
         original_index = keep if original_index is None else original_index[keep]
         v, f = v[keep], remap[f]
     return replace(mesh, vertices=v, faces=f, original_index=original_index)
+
+
+def orient_faces(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, int]:
+    """Faces re-wound so that neighbouring faces agree, and how many were re-wound.
+
+    Two faces that share an edge (used by exactly these two faces) agree when they run
+    through it in opposite directions.  Each group of faces connected through such edges
+    keeps the winding of most of its faces; edges of three or more faces are ignored, and
+    on a non-orientable surface some edges stay in disagreement.
+
+    Parameters
+    ----------
+    faces : int64 ``(m, 3)``.
+    n_vertices : number of vertices.
+
+    Returns
+    -------
+    faces : ``faces`` itself when every shared edge agrees, else a re-wound copy.
+    n_flipped : number of faces re-wound.
+    """
+    m = faces.shape[0]
+    a = faces.ravel()
+    b = np.roll(faces, -1, axis=1).ravel()
+    # Fast path: on a consistently wound manifold no edge is run through twice the same way.
+    directed = np.sort(a * np.int64(n_vertices) + b)
+    if not (directed[1:] == directed[:-1]).any():
+        return faces, 0
+    key = np.minimum(a, b) * np.int64(n_vertices) + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    count = np.diff(np.r_[start, key.size])
+    first = order[start[count == 2]]
+    second = order[start[count == 2] + 1]
+    # The two faces run through the edge the same way: one of them must be re-wound.
+    differ = (a[first] < b[first]) == (a[second] < b[second])
+    if not differ.any():
+        return faces, 0
+    f1, f2 = first // 3, second // 3
+    graph = coo_matrix((np.ones(f1.size, dtype=np.int8), (f1, f2)), shape=(m + 1, m + 1)).tocsr()
+    n_comp, label = connected_components(graph, directed=False)
+    # A root joined to one face of every group: one traversal for all of them.
+    roots = np.unique(label[:m], return_index=True)[1]
+    graph = graph + coo_matrix(
+        (np.ones(roots.size, dtype=np.int8), (np.full(roots.size, m), roots)), shape=graph.shape
+    )
+    bfs, pred = breadth_first_order(graph, m, directed=False, return_predecessors=True)
+    # Whether a face's winding differs from its BFS parent's, through their shared edge.
+    pair = np.minimum(f1, f2) * np.int64(m) + np.maximum(f1, f2)
+    pair_order = np.argsort(pair)
+    child = bfs[1:]
+    parent = pred[child]
+    flip_edge = np.zeros(m + 1, dtype=bool)
+    tree = parent != m
+    c, p = child[tree], parent[tree]
+    at = pair_order[
+        np.searchsorted(pair[pair_order], np.minimum(c, p) * np.int64(m) + np.maximum(c, p))
+    ]
+    flip_edge[c] = differ[at]
+    flip = np.zeros(m + 1, dtype=bool)
+    for t in child:
+        flip[t] = flip[pred[t]] ^ flip_edge[t]
+    flip = flip[:m]
+    # Each group keeps the winding of most of its faces.
+    group = label[:m]
+    majority = np.bincount(group, weights=flip, minlength=n_comp) > 0.5 * np.bincount(
+        group, minlength=n_comp
+    )
+    flip ^= majority[group]
+    out = faces.copy()
+    out[flip] = out[flip][:, ::-1]
+    return out, int(flip.sum())
 
 
 def normalize_area(mesh: Mesh, target_area: float = 1.0) -> Mesh:
