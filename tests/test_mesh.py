@@ -55,6 +55,11 @@ def test_obj_and_ply_through_trimesh(tmp_path, suffix):
         ("OFF\n3 2 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", "cut short"),
         ("PLY\n", "not an OFF file"),
         ("OFF\n4 1 0\n0 0 0\n1 0 0\n0 1 0\n5 5 5\n3 0 1 2\n", "not referenced"),
+        # Vertex 3 is used, but only by a zero-area face: the message must not deny it.
+        (
+            "OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n2 0 0\n3 0 1 2\n3 0 1 3\n",
+            r"^(?!.*not referenced).*1 vertices belong only to the degenerate faces removed",
+        ),
     ],
 )
 def test_bad_meshes_name_the_file(tmp_path, text, message):

@@ -165,10 +165,22 @@ def clean_mesh(mesh: Mesh, drop_unreferenced: bool = False, where: str | None = 
     if not used.all():
         n_unused = int((~used).sum())
         if not drop_unreferenced:
+            in_file = np.zeros(v.shape[0], dtype=bool)
+            in_file[mesh.faces.ravel()] = True
+            n_degenerate = int((~used & in_file).sum())
+            what = (
+                f"{n_unused - n_degenerate} vertices are not referenced by any face"
+                if n_degenerate < n_unused
+                else ""
+            )
+            if n_degenerate:
+                what += (" and " if what else "") + (
+                    f"{n_degenerate} vertices belong only to the degenerate faces removed"
+                )
             raise MeshError(
-                f"{where}: {n_unused} vertices are not referenced by any face "
-                f"(first: vertex {int(np.flatnonzero(~used)[0])}); pass drop_unreferenced=True "
-                "to remove them (vertex numbering then changes, see Mesh.original_index)"
+                f"{where}: {what} (first: vertex {int(np.flatnonzero(~used)[0])}); pass "
+                "drop_unreferenced=True to remove them (vertex numbering then changes, see "
+                "Mesh.original_index)"
             )
         keep = np.flatnonzero(used)
         remap = np.full(v.shape[0], -1, dtype=np.int64)
