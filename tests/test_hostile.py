@@ -949,6 +949,33 @@ def test_a_dict_instead_of_a_network_says_what_to_pass(shapes, coll):
         _czo().fit(shapes, _base_maps(coll))
 
 
+def _bad_arrays(v: np.ndarray, f: np.ndarray) -> dict[str, tuple[object, str]]:
+    """``{case: (item for prepare_shapes, needle)}``: arrays no mesh is made of."""
+    nan = v.copy()
+    nan[5, 1] = np.nan
+    return {
+        "complex vertices": ((v.astype(complex), f), "must be real numbers"),
+        "text faces": ((v, f.astype(str)), "face indices must be integers"),
+        "bool faces": ((v, f > 0), "face indices must be integers"),
+        "ragged faces": ((v, [*f.tolist()[:-1], [0, 1]]), "rectangular arrays"),
+        # A czo.Mesh built from raw arrays was used unchecked: IndexError, a misleading
+        # "total area overflows", or (a face repeating a vertex) a wrong eigenbasis.
+        "Mesh with non-finite vertices": (Mesh(nan, f), "vertex 5"),
+        "Mesh with faces out of range": (Mesh(v, f + 1), "out of range"),
+        "Mesh of a flat vertex array": (Mesh(v.ravel(), f), "shape (n, 3)"),
+        "Mesh with a repeated vertex": (Mesh(v, np.vstack([f, [[0, 0, 1]]])), "repeat a vertex"),
+    }
+
+
+@pytest.mark.parametrize("case", list(_bad_arrays(np.zeros((9, 3)), np.zeros((1, 3), int))))
+def test_prepare_shapes_refuses_arrays_that_are_no_mesh(case, coll):
+    m = coll.meshes[0]
+    item, needle = _bad_arrays(m.vertices, m.faces)[case]
+    with pytest.raises(MeshError, match=r"meshes\[0\]") as exc:
+        czo.prepare_shapes([item], K_FINAL, n_samples=int(SAMPLES), cache=False)
+    assert needle in str(exc.value)
+
+
 def test_prepare_shapes_takes_trimesh_pairs_and_paths(coll, shapes, data):
     import trimesh
 

@@ -102,8 +102,11 @@ def validate_arrays(vertices, faces, where: str = "mesh") -> tuple[np.ndarray, n
 
     Returns ``vertices`` as float64 ``(n, 3)`` and ``faces`` as int64 ``(m, 3)``.
     """
-    vertices = np.asarray(vertices)
-    faces = np.asarray(faces)
+    try:
+        vertices = np.asarray(vertices)
+        faces = np.asarray(faces)
+    except ValueError:
+        raise MeshError(f"{where}: vertices and faces must be rectangular arrays") from None
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise MeshError(f"{where}: vertices must have shape (n, 3), got {vertices.shape}")
     if vertices.shape[0] == 0:
@@ -115,14 +118,21 @@ def validate_arrays(vertices, faces, where: str = "mesh") -> tuple[np.ndarray, n
         )
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise MeshError(f"{where}: faces must be triangles with shape (m, 3), got {faces.shape}")
-    vertices = vertices.astype(np.float64, copy=False)
+    if np.iscomplexobj(vertices):
+        raise MeshError(f"{where}: vertex coordinates must be real numbers, got {vertices.dtype}")
+    try:
+        vertices = vertices.astype(np.float64, copy=False)
+    except (ValueError, TypeError):
+        raise MeshError(f"{where}: vertex coordinates are not numbers ({vertices.dtype})") from None
     if not np.isfinite(vertices).all():
         bad = np.flatnonzero(~np.isfinite(vertices).all(axis=1))
         raise MeshError(
             f"{where}: {bad.size} vertices have non-finite coordinates (first: vertex {bad[0]})"
         )
+    if faces.dtype == bool or not np.issubdtype(faces.dtype, np.number):
+        raise MeshError(f"{where}: face indices must be integers, got {faces.dtype}")
     if not np.issubdtype(faces.dtype, np.integer):
-        if not np.all(np.mod(faces, 1) == 0):
+        if np.iscomplexobj(faces) or not np.all(np.mod(faces, 1) == 0):
             raise MeshError(f"{where}: face indices are not integers")
     faces = faces.astype(np.int64, copy=False)
     lo, hi = int(faces.min()), int(faces.max())
@@ -305,13 +315,32 @@ def as_mesh(obj, where: str) -> Mesh:
     """A :class:`Mesh` from a ``Mesh``, an object with ``vertices`` and ``faces`` arrays
     (e.g. ``trimesh.Trimesh``) or a ``(vertices, faces)`` pair, validated and cleaned.
 
+    A ``Mesh`` is validated (:func:`validate_arrays`, faces without a repeated vertex) but
+    not cleaned, so that it stays the mesh its maps and network were built on.
+
     Raises
     ------
     TypeError
         For anything else, saying what to pass; ``where`` names the item.
+    MeshError
+        Arrays that :func:`validate_arrays` refuses, or a ``Mesh`` with a face that repeats a
+        vertex.
     """
     if isinstance(obj, Mesh):
-        return obj
+        # Taken as it is (load_mesh and clean_mesh make clean ones), but checked: a Mesh
+        # built from raw arrays may hold anything.
+        where = f"{where} ({obj.name})" if obj.name else where
+        v, f = validate_arrays(obj.vertices, obj.faces, where=where)
+        repeated = np.flatnonzero(
+            (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+        )
+        if repeated.size:
+            raise MeshError(
+                f"{where}: {repeated.size} faces repeat a vertex (first: face {repeated[0]}), "
+                "which breaks the Laplacian; clean the mesh first (czo.geometry.mesh.clean_mesh "
+                "removes degenerate faces), or pass its (vertices, faces) arrays"
+            )
+        return obj if v is obj.vertices and f is obj.faces else replace(obj, vertices=v, faces=f)
     if hasattr(obj, "vertices") and hasattr(obj, "faces"):
         meta = getattr(obj, "metadata", None)
         name = str(meta.get("file_name", "")) if isinstance(meta, dict) else ""
