@@ -976,6 +976,14 @@ def test_prepare_shapes_refuses_arrays_that_are_no_mesh(case, coll):
     assert needle in str(exc.value)
 
 
+def test_compute_basis_refuses_a_mesh_with_a_repeated_vertex(coll):
+    """Its cotangent Laplacian is wrong: the first eigenvalue was 2.2, not 0, silently."""
+    m = coll.meshes[0]
+    bad = Mesh(m.vertices, np.vstack([m.faces, [[0, 0, 1]]]), name="bad")
+    with pytest.raises(MeshError, match=r"^bad: 1 faces repeat a vertex \(first: face"):
+        compute_basis(bad, K_FINAL, cache=False)
+
+
 def test_prepare_shapes_takes_trimesh_pairs_and_paths(coll, shapes, data):
     import trimesh
 

@@ -311,6 +311,29 @@ def unit_area(mesh: Mesh) -> Mesh:
     return mesh if abs(mesh.area - 1.0) <= AREA_TOLERANCE else normalize_area(mesh)
 
 
+def check_mesh(mesh: Mesh, where: str) -> Mesh:
+    """``mesh`` validated but not cleaned: a :class:`Mesh` built from raw arrays may hold
+    anything, one from :func:`czo.io.meshes.load_mesh` or :func:`clean_mesh` passes.
+
+    Returns ``mesh`` itself, or a copy with its arrays converted to float64 / int64.
+
+    Raises
+    ------
+    MeshError
+        Arrays that :func:`validate_arrays` refuses, or a face that repeats a vertex (it
+        breaks the cotangent Laplacian); the message starts with ``where``.
+    """
+    v, f = validate_arrays(mesh.vertices, mesh.faces, where=where)
+    repeated = np.flatnonzero((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2]))
+    if repeated.size:
+        raise MeshError(
+            f"{where}: {repeated.size} faces repeat a vertex (first: face {repeated[0]}), "
+            "which breaks the Laplacian; clean the mesh first (czo.geometry.mesh.clean_mesh "
+            "removes degenerate faces), or pass its (vertices, faces) arrays"
+        )
+    return mesh if v is mesh.vertices and f is mesh.faces else replace(mesh, vertices=v, faces=f)
+
+
 def as_mesh(obj, where: str) -> Mesh:
     """A :class:`Mesh` from a ``Mesh``, an object with ``vertices`` and ``faces`` arrays
     (e.g. ``trimesh.Trimesh``) or a ``(vertices, faces)`` pair, validated and cleaned.
@@ -327,20 +350,7 @@ def as_mesh(obj, where: str) -> Mesh:
         vertex.
     """
     if isinstance(obj, Mesh):
-        # Taken as it is (load_mesh and clean_mesh make clean ones), but checked: a Mesh
-        # built from raw arrays may hold anything.
-        where = f"{where} ({obj.name})" if obj.name else where
-        v, f = validate_arrays(obj.vertices, obj.faces, where=where)
-        repeated = np.flatnonzero(
-            (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
-        )
-        if repeated.size:
-            raise MeshError(
-                f"{where}: {repeated.size} faces repeat a vertex (first: face {repeated[0]}), "
-                "which breaks the Laplacian; clean the mesh first (czo.geometry.mesh.clean_mesh "
-                "removes degenerate faces), or pass its (vertices, faces) arrays"
-            )
-        return obj if v is obj.vertices and f is obj.faces else replace(obj, vertices=v, faces=f)
+        return check_mesh(obj, f"{where} ({obj.name})" if obj.name else where)
     if hasattr(obj, "vertices") and hasattr(obj, "faces"):
         meta = getattr(obj, "metadata", None)
         name = str(meta.get("file_name", "")) if isinstance(meta, dict) else ""

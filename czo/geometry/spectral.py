@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from czo.errors import MeshError
 from czo.geometry.laplacian import laplacian_and_mass
-from czo.geometry.mesh import Mesh, face_areas, mesh_hash, vertex_components
+from czo.geometry.mesh import Mesh, check_mesh, face_areas, mesh_hash, vertex_components
 from czo.io.atomic import atomic_write, unwritable_reason
 
 __all__ = ["Basis", "compute_basis", "basis_in_cache", "default_cache_dir", "CACHE_VERSION"]
@@ -261,7 +261,8 @@ def compute_basis(
     Raises
     ------
     MeshError
-        A mesh too small for ``k``, or an eigensolver failure; names the mesh.
+        A mesh too small for ``k``, arrays that are no mesh
+        (:func:`czo.geometry.mesh.check_mesh`), or an eigensolver failure; names the mesh.
     """
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
         raise ValueError(f"k must be an integer >= 1, got {k!r}")
@@ -269,6 +270,7 @@ def compute_basis(
     if laplacian not in ("cotan", "robust"):
         raise ValueError(f"unknown Laplacian kind {laplacian!r}; use 'cotan' or 'robust'")
     name = mesh.name or "mesh"
+    mesh = check_mesh(mesh, name)
     keep = _main_component(mesh, name)
     if cache is False:
         return _solve_mesh(mesh, k, laplacian, keep, name)
