@@ -1165,3 +1165,22 @@ def test_map_reader_catches_a_wrong_base_from_the_maps_themselves(coll, data):
     write_p2p(data / "rand.map", rand, base=0)
     for base in (0, 1):
         read_p2p(data / "rand.map", base=base, source=src, target=tgt)
+
+
+def test_zoomout_checks_its_bases_samples_and_vertices(shapes, network):
+    """Shapes for bases, out-of-range or float samples and vertices of another mesh gave an
+    AttributeError, an IndexError or a misleading 'samples cannot determine' error."""
+    from czo.sync.zoomout import zoomout
+
+    a, b = shapes[0], shapes[1]
+    p2p, sched = network.maps[(0, 1)], {"k_init": 6, "k_final": 12, "step": 3}
+    with pytest.raises(TypeError, match="basis_i is a Shape: pass a czo.Basis"):
+        zoomout(p2p, a, b, **sched)
+    with pytest.raises(MapError, match="zoomout samples_i: values out of range"):
+        zoomout(p2p, a.basis, b.basis, **sched, samples_i=a.samples + a.mesh.n_vertices,
+                samples_j=b.samples)  # fmt: skip
+    with pytest.raises(MapError, match="zoomout samples_j: expected integer indices"):
+        zoomout(p2p, a.basis, b.basis, **sched, samples_i=a.samples,
+                samples_j=b.samples.astype(float))  # fmt: skip
+    with pytest.raises(ValueError, match=r"vertices_j must have shape \(\d+, 3\)"):
+        zoomout(p2p, a.basis, b.basis, **sched, vertices_j=a.mesh.vertices)

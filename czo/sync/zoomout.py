@@ -24,6 +24,7 @@ from czo.geometry.spectral import Basis
 from czo.maps.convert import check_p2p, fmap_from_p2p, p2p_from_fmap
 from czo.maps.knn import nearest_neighbors_checked
 from czo.sync.encode import factor_pinv, factor_rows
+from czo.validation import check_indices
 
 __all__ = ["ZoomOutResult", "zoomout", "dimension_schedule"]
 
@@ -84,7 +85,8 @@ def zoomout(
     basis_i, basis_j : eigenbases with at least ``k_final`` eigenpairs.
     k_init, k_final, step : dimension schedule (paper default 20 -> 100 step 5).
     n_samples : farthest-point samples per shape for the iterations; ``None`` uses full meshes.
-    samples_i, samples_j : explicit sample indices, overriding ``n_samples``.
+    samples_i, samples_j : explicit sample indices (int, into the vertices), overriding
+        ``n_samples``.
     seed : seed of the farthest point sampling.
     vertices_i, vertices_j : (n, 3) coordinates for Euclidean FPS; without them the samples
         are drawn in the spectral embedding (first 3 nontrivial eigenvectors).
@@ -93,17 +95,40 @@ def zoomout(
     Returns
     -------
     ZoomOutResult
+
+    Raises
+    ------
+    TypeError
+        A basis that is not a :class:`~czo.geometry.spectral.Basis` (a Shape, say).
+    MapError, ValueError
+        A map, samples or vertices that do not fit the bases; the message names which.
     """
     t0 = time.perf_counter()
+    for side, basis in (("basis_i", basis_i), ("basis_j", basis_j)):
+        if not isinstance(basis, Basis):
+            raise TypeError(
+                f"zoomout: {side} is a {type(basis).__name__}: pass a czo.Basis "
+                "(a Shape's .basis, or czo.compute_basis(mesh, k))"
+            )
     n_i, n_j = basis_i.n_vertices, basis_j.n_vertices
     p2p_ij = check_p2p(p2p_ij, n_i, n_j, where="zoomout initial map i->j")
+    for side, vertices, n in (("vertices_i", vertices_i, n_i), ("vertices_j", vertices_j, n_j)):
+        if vertices is not None and np.shape(vertices) != (n, 3):
+            raise ValueError(
+                f"zoomout: {side} must have shape ({n}, 3), one row per basis row, got "
+                f"{np.shape(vertices)}"
+            )
     ks = dimension_schedule(k_init, k_final, step)
     if k_final > min(basis_i.k, basis_j.k):
         raise ValueError(f"k_final={k_final} exceeds the bases ({basis_i.k}, {basis_j.k})")
     if samples_i is None:
         samples_i = _samples(basis_i, vertices_i, n_samples, seed)
+    else:
+        samples_i = check_indices(samples_i, n_i, "zoomout samples_i")
     if samples_j is None:
         samples_j = _samples(basis_j, vertices_j, n_samples, seed)
+    else:
+        samples_j = check_indices(samples_j, n_j, "zoomout samples_j")
     phi_i = basis_i.evecs[samples_i]
     phi_j_samples = basis_j.evecs[samples_j]
     # T_ij on the samples of S_i, as vertices of S_j: first the given map, then Eq. (2).
