@@ -286,6 +286,13 @@ def _map_twice(w: Path) -> tuple[str, ...]:
     return ("two files for the map shape_01 -> shape_02",)
 
 
+def _landmarks_of_other_counts(w: Path) -> tuple[str, ...]:
+    (w / "lm").mkdir()
+    for t in range(4):
+        _write_lines(w / "lm" / f"shape_{t:02d}.vts", [str(v) for v in range(4 if t == 2 else 5)])
+    return "shape_02.vts", "4 landmarks", "shape_00.vts", "has 5"
+
+
 def _disconnected(w: Path) -> tuple[str, ...]:
     for p in (w / "maps0").iterdir():
         a, b = int(p.stem[6:8]), int(p.stem[15:17])
@@ -390,6 +397,10 @@ CASES: dict[str, Case] = {
     "map npy of floats": Case(_map_npy_float, SYNC),
     "map given twice": Case(_map_twice, SYNC),
     "disconnected network": Case(_disconnected, SYNC),
+    "landmarks of other counts": Case(
+        _landmarks_of_other_counts,
+        lambda w: [*_sync_case(w)[:2], "--landmarks", str(w / "lm"), *_sync_case(w)[6:]],
+    ),
     "1-based read as 0": Case(
         lambda w: ("shape_00_shape_01.map", "looks 1-based", "--map-base 1"),
         lambda w: [*_sync_args(w, w / "out.npz", "maps1_fit", "0"), "--cache", str(w / "c")],

@@ -243,9 +243,14 @@ def read_landmark_folder(
                 "maps to and from the shapes without landmarks)"
             )
         out.append(read_landmarks(path, base=base, n_vertices=n))
-    counts = {len(lm) for lm in out if lm is not None}
-    if not counts:
+    given = [(name, len(lm)) for name, lm in zip(names, out, strict=True) if lm is not None]
+    if not given:
         raise InputError(f"{folder}: no landmark file of any shape ({{name}}.vts)")
-    if len(counts) > 1:
-        raise InputError(f"{folder}: landmark files differ in length ({sorted(counts)})")
+    first, n_first = given[0]
+    for name, n in given[1:]:
+        if n != n_first:
+            raise InputError(
+                f"{folder / f'{name}.vts'}: {n} landmarks, but {folder / f'{first}.vts'} has "
+                f"{n_first}: every shape needs the same landmarks in the same order"
+            )
     return out
