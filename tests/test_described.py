@@ -274,6 +274,8 @@ def test_ground_truth_ids_out_of_range(tiny):
         ("dog-a\twolf\n", r"pairs\.txt: line 1: unknown shape 'wolf'"),
         ("dog-a\tcat_1\n", "line 1: 'dog-a' and 'cat_1' are in different collections"),
         ("dog-a\tdog-b\ndog-a\n", r"line 2: expected 'source<TAB>target'"),
+        # czo bench failed later with "self-loop on shape dog-a", naming no file.
+        ("dog-a\tdog-b\ndog-a dog-a\n", r"pairs\.txt: line 2: pairs shape 'dog-a' with itself"),
     ],
 )
 def test_pair_errors(tiny, pairs, message):

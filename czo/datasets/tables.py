@@ -286,6 +286,8 @@ def pairs_table(
             if n not in collection_of:
                 raise DatasetError(f"{path}: line {k}: unknown shape {n!r}")
         a, b = fields
+        if a == b:
+            raise DatasetError(f"{path}: line {k}: pairs shape {a!r} with itself")
         if collection_of[a] != collection_of[b]:
             raise DatasetError(
                 f"{path}: line {k}: {a!r} and {b!r} are in different collections "
