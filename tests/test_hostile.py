@@ -417,6 +417,9 @@ CASES: dict[str, Case] = {
     "samples below k": Case(
         lambda w: ("--samples 8", "12"), lambda w: [*_sync_case(w), "--samples", "8"]
     ),
+    "k below 3": Case(  # was "basis has 1 positive eigenvalues; need at least 2"
+        lambda w: ("--k 2", "at least 3"), lambda w: [*_sync_case(w), "--k", "2"]
+    ),
     "k beyond the meshes": Case(
         lambda w: ("k=400", "vertices"),
         lambda w: [*_sync_case(w), "--k", "400", "--samples", "1000"],

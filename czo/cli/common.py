@@ -38,8 +38,14 @@ def progress_bar(desc: str, total: int, quiet: bool) -> Callable[[Iterable], Ite
     return wrap
 
 
+MIN_K_FINAL = 3
+"""Least final dimension of ``--k``: the spectral method choice and the quality estimate
+need two eigenvalues above the constant eigenfunction's 0."""
+
+
 def parse_schedule(text: str) -> tuple[int, int, int]:
-    """``"20:100:5"`` -> ``(k_init, k_final, step)``; ``"100"`` is a single dimension."""
+    """``"20:100:5"`` -> ``(k_init, k_final, step)``; ``"100"`` is a single dimension
+    (``K_FINAL`` at least :data:`MIN_K_FINAL`)."""
     try:
         parts = [int(p) for p in text.split(":")]
     except ValueError:
@@ -48,6 +54,10 @@ def parse_schedule(text: str) -> tuple[int, int, int]:
         parts = [parts[0], parts[0], 1]
     if len(parts) != 3 or not (1 <= parts[0] <= parts[1]) or parts[2] < 1:
         raise CLIError(f"--k must be K_INIT:K_FINAL:STEP with 1 <= K_INIT <= K_FINAL, got {text!r}")
+    if parts[1] < MIN_K_FINAL:
+        # The constant eigenfunction and one more are not a spectrum: the method choice and
+        # the quality estimate (WKS) need two non-zero eigenvalues.
+        raise CLIError(f"--k {text}: K_FINAL must be at least {MIN_K_FINAL}, got {parts[1]}")
     return parts[0], parts[1], parts[2]
 
 
