@@ -301,6 +301,12 @@ def _disconnected(w: Path) -> tuple[str, ...]:
     return ("not connected",)
 
 
+def _dangling_link(w: Path) -> tuple[str, ...]:
+    # It was skipped in silence: the collection lost a shape unnoticed.
+    (w / "meshes" / "shape_04.off").symlink_to(w / "gone.off")
+    return "shape_04.off", "symbolic link to a missing file"
+
+
 def _no_meshes(w: Path) -> tuple[str, ...]:
     shutil.rmtree(w / "meshes")
     (w / "meshes").mkdir()
@@ -390,6 +396,7 @@ CASES: dict[str, Case] = {
     "all faces degenerate": Case(_flat, SYNC),
     "overflowing coordinates": Case(_huge, SYNC),
     "no meshes": Case(_no_meshes, SYNC),
+    "mesh link to a missing file": Case(_dangling_link, SYNC),
     # map files
     "map too short": Case(_map_short, SYNC),
     "map not an integer": Case(_map_float, SYNC),

@@ -44,12 +44,20 @@ def find_meshes(folder: str | Path) -> list[Path]:
     Raises
     ------
     InputError
-        Missing folder, no mesh in it, or two files with the same stem.
+        Missing folder, no mesh in it, a mesh name that links to a missing file, or two
+        files with the same stem.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"mesh folder not found: {folder}")
-    paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
+    named = sorted(p for p in folder.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
+    dangling = [p for p in named if p.is_symlink() and not p.exists()]
+    if dangling:
+        raise InputError(
+            f"{dangling[0]}: a symbolic link to a missing file ({dangling[0].readlink()}); "
+            "remove it or point it at the mesh"
+        )
+    paths = [p for p in named if p.is_file()]
     if not paths:
         raise InputError(f"no OFF, OBJ or PLY mesh in {folder}")
     unique_stems(paths)
