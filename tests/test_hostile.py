@@ -301,6 +301,14 @@ def _disconnected(w: Path) -> tuple[str, ...]:
     return ("not connected",)
 
 
+def _tiny_mesh(w: Path) -> tuple[str, ...]:
+    import trimesh
+
+    s = trimesh.creation.icosphere(1)  # 42 vertices
+    save_off(w / "meshes" / "tiny.off", np.asarray(s.vertices), np.asarray(s.faces))
+    return "tiny.off", "42 vertices", "50 eigenpairs of the --auto initial maps"
+
+
 def _dangling_link(w: Path) -> tuple[str, ...]:
     # It was skipped in silence: the collection lost a shape unnoticed.
     (w / "meshes" / "shape_04.off").symlink_to(w / "gone.off")
@@ -426,6 +434,10 @@ CASES: dict[str, Case] = {
     ),
     "k below 3": Case(  # was "basis has 1 positive eigenvalues; need at least 2"
         lambda w: ("--k 2", "at least 3"), lambda w: [*_sync_case(w), "--k", "2"]
+    ),
+    "auto maps on a tiny mesh": Case(  # was "x: k=50 eigenpairs need ..." for --k 6:12:3
+        _tiny_mesh,
+        lambda w: [*_sync_case(w)[:2], "--auto", *_sync_case(w)[6:]],
     ),
     "k beyond the meshes": Case(
         lambda w: ("k=400", "vertices"),

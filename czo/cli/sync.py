@@ -117,6 +117,14 @@ def _sync(
         watch.lap("read")
 
     k_basis = schedule[1] if init == "maps" else max(schedule[1], DEFAULT_K)
+    small = [t for t, m in enumerate(meshes) if m.n_vertices <= k_basis + 1]
+    if small and k_basis > schedule[1]:
+        # Not the --k the user gave: say what needs the larger basis.
+        raise CLIError(
+            f"{paths[small[0]]}: {nv[small[0]]} vertices, too few for the {k_basis} "
+            f"eigenpairs of the --{init} initial maps (they need more than {k_basis + 1} "
+            "vertices); give maps with --maps"
+        )
     shapes = prepare_shapes(
         meshes,
         k_basis,
