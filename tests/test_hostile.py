@@ -281,6 +281,25 @@ def _map_npy_float(w: Path) -> tuple[str, ...]:
     return "shape_01_shape_02.npy", "integer array"
 
 
+def _map_npz_named_npy(w: Path) -> tuple[str, ...]:
+    # np.load reads a zip archive whatever its name: an AttributeError traceback before.
+    path = _map(w)
+    with path.with_suffix(".npy").open("wb") as fh:
+        np.savez(fh, np.loadtxt(path, dtype=np.int64))
+    path.unlink()
+    return "shape_01_shape_02.npy", "an .npz archive, not a .npy array"
+
+
+def _map_npy_beyond_int64(w: Path) -> tuple[str, ...]:
+    # Read as int64 it wrapped round: the error quoted a value not in the file.
+    path = _map(w)
+    ids = np.loadtxt(path, dtype=np.uint64)
+    ids[3] = 2**63 + 5
+    np.save(path.with_suffix(".npy"), ids)
+    path.unlink()
+    return "shape_01_shape_02.npy", "entry 4: target vertex 9223372036854775813 out of range"
+
+
 def _map_twice(w: Path) -> tuple[str, ...]:
     np.save(_map(w).with_suffix(".npy"), np.loadtxt(_map(w), dtype=np.int64))
     return ("two files for the map shape_01 -> shape_02",)
@@ -410,6 +429,8 @@ CASES: dict[str, Case] = {
     "map not an integer": Case(_map_float, SYNC),
     "map out of range": Case(_map_range, SYNC),
     "map npy of floats": Case(_map_npy_float, SYNC),
+    "map npz named npy": Case(_map_npz_named_npy, SYNC),
+    "map npy beyond int64": Case(_map_npy_beyond_int64, SYNC),
     "map given twice": Case(_map_twice, SYNC),
     "disconnected network": Case(_disconnected, SYNC),
     "landmarks of other counts": Case(

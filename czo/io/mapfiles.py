@@ -174,12 +174,22 @@ def read_p2p(
             arr = np.load(path, allow_pickle=False)
         except (ValueError, OSError) as exc:
             raise MapError(f"{path}: cannot read .npy file ({exc})") from None
+        if not isinstance(arr, np.ndarray):  # numpy reads a zip archive whatever its name
+            arr.close()
+            raise MapError(
+                f"{path}: an .npz archive, not a .npy array (write the map with numpy.save)"
+            )
         if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.integer):
             raise MapError(
                 f"{path}: expected a 1-D integer array, got shape {arr.shape} dtype {arr.dtype}"
             )
         if arr.size == 0:
             raise MapError(f"{path}: file holds no indices")
+        too_big = np.flatnonzero(arr > np.iinfo(np.int64).max) if arr.dtype.kind == "u" else []
+        if len(too_big):
+            raise MapError(
+                f"{path}: entry {too_big[0] + 1}: target vertex {arr[too_big[0]]} out of range"
+            )
         ids, unit = arr.astype(np.int64), "entry"
     else:
         ids, unit = _to_int_array(_read_lines(path), path, "one integer vertex index"), "line"
