@@ -300,6 +300,13 @@ def _map_npy_beyond_int64(w: Path) -> tuple[str, ...]:
     return "shape_01_shape_02.npy", "entry 4: target vertex 9223372036854775813 out of range"
 
 
+def _map_dangling_link(w: Path) -> tuple[str, ...]:
+    # It was skipped in silence: the network lost an edge unnoticed.
+    _map(w).unlink()
+    _map(w).symlink_to(w / "gone.map")
+    return "shape_01_shape_02.map", "symbolic link to a missing file"
+
+
 def _map_twice(w: Path) -> tuple[str, ...]:
     np.save(_map(w).with_suffix(".npy"), np.loadtxt(_map(w), dtype=np.int64))
     return ("two files for the map shape_01 -> shape_02",)
@@ -431,6 +438,7 @@ CASES: dict[str, Case] = {
     "map npy of floats": Case(_map_npy_float, SYNC),
     "map npz named npy": Case(_map_npz_named_npy, SYNC),
     "map npy beyond int64": Case(_map_npy_beyond_int64, SYNC),
+    "map link to a missing file": Case(_map_dangling_link, SYNC),
     "map given twice": Case(_map_twice, SYNC),
     "disconnected network": Case(_disconnected, SYNC),
     "landmarks of other counts": Case(

@@ -120,6 +120,8 @@ def map_files(folder: Path, known: Sequence[str]) -> dict[tuple[str, str], Path]
     found: dict[tuple[str, str], Path] = {}
     skipped = []
     for path in sorted(folder.iterdir()):
+        if path.suffix.lower() in MAP_SUFFIXES and path.is_symlink() and not path.exists():
+            raise InputError(f"{path}: a symbolic link to a missing file ({path.readlink()})")
         if not path.is_file() or path.suffix.lower() not in MAP_SUFFIXES:
             continue
         readings = map_file_readings(path, names)
