@@ -248,6 +248,21 @@ def test_shapes_without_maps_are_left_out_and_unjoined_pairs_refused(dataset, tm
         run_benchmark(root, config)
 
 
+def test_more_landmarks_than_ground_truth_points_are_refused(dataset, monkeypatch):
+    """Every point a landmark left nothing to evaluate on: 'cumulative_curve: no errors
+    given', after the bases; now a clear error naming the collection, before them."""
+    from czo.errors import DatasetError
+
+    def no_work(*a, **k):
+        raise AssertionError("the bases were computed")
+
+    monkeypatch.setattr("czo.evaluation.benchmark.prepare_shapes", no_work)
+    config = BenchmarkConfig(init="landmarks:400", methods=["czo-iso"], k_init=10, k_final=20,
+                             step=10, n_samples=300, max_gt_points=50)  # fmt: skip
+    with pytest.raises(DatasetError, match="takes 400 of the 400 ground-truth points"):
+        run_benchmark(dataset, config)
+
+
 def test_suite_module_runs():
     import subprocess
     import sys

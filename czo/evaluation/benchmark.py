@@ -320,6 +320,14 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
         say(f"{coll}: {len(left)} shapes joined to no test pair left out: {', '.join(left)}")
         names = joined
         edges = [(a, b) for a, b in edges if a in set(names)]
+    if config.init.startswith("landmarks:"):
+        n_lm = _landmark_spec(config.init, len(names))[0]
+        n_points = min(len(ds.gt_ids(n)) for n in names)
+        if n_lm >= n_points:
+            raise DatasetError(
+                f"{coll}: --init {config.init} takes {n_lm} of the {n_points} ground-truth "
+                "points as landmarks and leaves none to evaluate the maps on; use fewer"
+            )
     watch = Stopwatch()
     meshes = [ds.load_mesh(n) for n in names]
     # The descriptor problem of automatic and landmark maps needs its own DEFAULT_K pairs.
