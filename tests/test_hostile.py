@@ -319,6 +319,20 @@ def _landmarks_of_other_counts(w: Path) -> tuple[str, ...]:
     return "shape_02.vts", "4 landmarks", "shape_00.vts", "has 5"
 
 
+def _topology(w: Path) -> list[str]:
+    return [*_sync_case(w)[:2], "--topology", str(w / "pairs.txt"), *_sync_case(w)[6:]]
+
+
+def _topology_apart(w: Path) -> tuple[str, ...]:
+    _write_lines(w / "pairs.txt", ["shape_00 shape_01", "shape_02 shape_03"])
+    return "pairs.txt", "do not connect", "not reachable from shape_00: shape_02, shape_03"
+
+
+def _topology_binary(w: Path) -> tuple[str, ...]:
+    (w / "pairs.txt").write_bytes(b"\xff\xfe\x00s")
+    return "pairs.txt", "not a UTF-8 text file"
+
+
 def _disconnected(w: Path) -> tuple[str, ...]:
     for p in (w / "maps0").iterdir():
         a, b = int(p.stem[6:8]), int(p.stem[15:17])
@@ -441,6 +455,10 @@ CASES: dict[str, Case] = {
     "map link to a missing file": Case(_map_dangling_link, SYNC),
     "map given twice": Case(_map_twice, SYNC),
     "disconnected network": Case(_disconnected, SYNC),
+    # --topology FILE: checked before the bases (it was after them, and after the automatic
+    # maps for a network that the pairs leave apart; a binary file's error named no file)
+    "topology leaves shapes apart": Case(_topology_apart, _topology),
+    "topology not a text file": Case(_topology_binary, _topology),
     "landmarks of other counts": Case(
         _landmarks_of_other_counts,
         lambda w: [*_sync_case(w)[:2], "--landmarks", str(w / "lm"), *_sync_case(w)[6:]],

@@ -20,7 +20,7 @@ from czo.io.folders import find_meshes, unique_stems
 from czo.io.meshes import MESH_SUFFIXES, load_mesh
 from czo.io.results import FORMAT_NAME, ResultMeta, file_sha256
 from czo.maps.result import MapResult
-from czo.maps.topology import complete_graph, edges_from_list, knn_graph
+from czo.maps.topology import complete_graph, component_labels, edges_from_list, knn_graph
 
 
 class CLIError(CZOError):
@@ -83,7 +83,8 @@ def parse_hypotheses(text: str) -> tuple[str, ...]:
 def parse_topology(spec: str, names: Sequence[str], bases: Sequence) -> list[tuple[int, int]]:
     """Edges of ``complete``, ``knn:K`` (shape-DNA neighbours) or a pairs file ``A B`` per line.
 
-    A pairs file asks for maps in both directions of every listed pair.
+    A pairs file asks for maps in both directions of every listed pair, and must connect
+    every shape; only ``knn:K`` uses ``bases``, so the others can be parsed before them.
     """
     if spec == "complete":
         return complete_graph(len(names))
@@ -98,18 +99,32 @@ def parse_topology(spec: str, names: Sequence[str], bases: Sequence) -> list[tup
     path = Path(spec)
     if not path.is_file():
         raise CLIError(f"--topology must be complete, knn:K or a pairs file; no file {spec!r}")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise CLIError(f"{path}: not a UTF-8 text file of shape pairs ({exc.reason})") from None
     pairs = []
-    for t, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+    for t, line in enumerate(text.splitlines(), start=1):
         fields = line.split()
         if not fields:
             continue
         if len(fields) != 2:
             raise CLIError(f"{path}: line {t}: expected two shape names, got {line!r}")
         pairs.append((fields[0], fields[1]))
+    if not pairs:
+        raise CLIError(f"{path}: no shape pairs (one 'A B' per line)")
     try:
-        return edges_from_list(pairs, names, symmetric=True)
+        edges = edges_from_list(pairs, names, symmetric=True)
     except NetworkError as exc:
         raise CLIError(f"{path}: {exc}") from None
+    labels = component_labels(len(names), edges)
+    lone = [n for n, c in zip(names, labels, strict=True) if c != labels[0]]
+    if lone:
+        raise CLIError(
+            f"{path}: the pairs do not connect the shapes; not reachable from {names[0]}: "
+            f"{', '.join(lone[:5])}" + (" ..." if len(lone) > 5 else "")
+        )
+    return edges
 
 
 def format_error(x: float) -> str:

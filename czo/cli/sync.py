@@ -113,6 +113,13 @@ def _sync(
     # with the landmark maps fixed (czo.initial_maps.network.automatic_init).
     partial = landmarks is not None and any(lm is None for lm in landmarks)
     network = MapNetwork.from_shapes(meshes, maps) if maps is not None else None
+    # The topology too, unless it needs the bases (knn:K).
+    topology = args.topology or "complete"
+    edges = (
+        parse_topology(topology, names, ())
+        if network is None and not topology.startswith("knn:")
+        else None
+    )
     if init != "auto":
         watch.lap("read")
 
@@ -139,7 +146,8 @@ def _sync(
     bases = [s.basis for s in shapes]
     auto = None
     if network is None:
-        edges = parse_topology(args.topology or "complete", names, bases)
+        if edges is None:
+            edges = parse_topology(topology, names, bases)
         if init == "auto" or partial:
             auto = automatic_init(
                 meshes,
