@@ -284,6 +284,13 @@ def test_pair_errors(tiny, pairs, message):
         load_dataset(tiny)
 
 
+def test_a_binary_pairs_file_is_named(tiny):
+    # It was a bare "'utf-8' codec can't decode byte 0xff" naming no file.
+    (tiny / "pairs.txt").write_bytes(b"\xff\xfedog-a\tdog-b\n")
+    with pytest.raises(DatasetError, match=r"pairs\.txt: not a UTF-8 text file"):
+        load_dataset(tiny)
+
+
 def test_pairs_separated_by_spaces(tiny):
     (tiny / "pairs.txt").write_text("dog-a dog-b\n")
     assert load_dataset(tiny).pairs == [("dog-a", "dog-b")]

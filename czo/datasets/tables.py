@@ -152,12 +152,22 @@ def collections_table(
     return dict(sorted(out.items()))
 
 
+def _text(path: Path) -> str:
+    """The UTF-8 text of a file the description points to; names it when it is not text."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise DatasetError(
+            f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})"
+        ) from None
+
+
 def _read_landmark_names(path: Path) -> tuple[list[str], int]:
     """Parse ``index: name`` lines; returns the names and the first index (0 or 1)."""
     if not path.is_file():
         raise DatasetError(f"landmark names file not found: {path}")
     indices, names = [], []
-    for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+    for k, line in enumerate(_text(path).splitlines(), start=1):
         if not line.strip():
             continue
         idx, sep, text = line.partition(":")
@@ -195,7 +205,7 @@ def _read_symmetry(path: Path, first: int, n_points: int | None) -> np.ndarray:
     pairs = []
     seen: set[int] = set()
     last = f"{n_points - 1 + first}" if n_points is not None else "..."
-    for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+    for k, line in enumerate(_text(path).splitlines(), start=1):
         if not line.strip():
             continue
         try:
@@ -276,7 +286,7 @@ def pairs_table(
     if not path.is_file():
         raise DatasetError(f"{where} [pairs]: pairs file not found: {path}")
     pairs = []
-    for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+    for k, line in enumerate(_text(path).splitlines(), start=1):
         if not line.strip():
             continue
         fields = [f.strip() for f in line.split("\t")] if "\t" in line else line.split()
