@@ -1264,3 +1264,11 @@ def test_zoomout_checks_its_bases_samples_and_vertices(shapes, network):
                 samples_j=b.samples.astype(float))  # fmt: skip
     with pytest.raises(ValueError, match=r"vertices_j must have shape \(\d+, 3\)"):
         zoomout(p2p, a.basis, b.basis, **sched, vertices_j=a.mesh.vertices)
+
+
+@pytest.mark.parametrize("bad", [{"k_init": 6.5}, {"k_final": "12"}, {"step": True}])
+def test_a_schedule_of_non_integers_is_refused(bad):
+    """``k_init=6.5`` was a TypeError from ``range``, ``k_final="12"`` one from ``<=``."""
+    name, value = next(iter(bad.items()))
+    with pytest.raises(ValueError, match=f"{name} must be an integer, got {value!r}"):
+        czo.ConsistentZoomOut(**{"k_init": 6, "k_final": 12, "step": 3, **bad})

@@ -30,7 +30,16 @@ __all__ = ["ZoomOutResult", "zoomout", "dimension_schedule"]
 
 
 def dimension_schedule(k_init: int, k_final: int, step: int) -> list[int]:
-    """Dimensions visited: ``k_init, k_init + step, ..., k_final`` (``k_final`` always last)."""
+    """Dimensions visited: ``k_init, k_init + step, ..., k_final`` (``k_final`` always last).
+
+    Raises
+    ------
+    ValueError
+        Values that are not integers, or not ``1 <= k_init <= k_final`` and ``step >= 1``.
+    """
+    for name, value in (("k_init", k_init), ("k_final", k_final), ("step", step)):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer):
+            raise ValueError(f"{name} must be an integer, got {value!r}")
     if not (1 <= k_init <= k_final) or step < 1:
         raise ValueError(
             f"need 1 <= k_init <= k_final and step >= 1, got {k_init}, {k_final}, {step}"
