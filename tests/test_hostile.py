@@ -1272,3 +1272,17 @@ def test_a_schedule_of_non_integers_is_refused(bad):
     name, value = next(iter(bad.items()))
     with pytest.raises(ValueError, match=f"{name} must be an integer, got {value!r}"):
         czo.ConsistentZoomOut(**{"k_init": 6, "k_final": 12, "step": 3, **bad})
+
+
+def test_a_cotan_laplacian_without_precision_is_refused():
+    """A strip 1e9 times longer than wide: its cotangent weights lose every digit of the low
+    spectrum, which came out negative (lambda_1 = -1.4e-5), a basis of noise used silently."""
+    x, y = np.meshgrid(np.linspace(0, 1, 40), np.linspace(0, 1e-9, 10))
+    v = np.c_[x.ravel(), y.ravel(), np.zeros(x.size)]
+    a = (np.arange(9)[:, None] * 40 + np.arange(39)).ravel()
+    f = np.vstack([np.c_[a, a + 1, a + 41], np.c_[a, a + 41, a + 40]])
+    strip = czo.normalize_area(Mesh(v, f, name="strip"))
+    with pytest.raises(MeshError, match=r"strip: the second eigenvalue of its cotan Laplacian "
+                       r"is -[\d.e-]+, not positive.*try the robust Laplacian"):  # fmt: skip
+        compute_basis(strip, 8, cache=False)
+    assert compute_basis(strip, 8, laplacian="robust", cache=False).evals[1] > 0

@@ -104,6 +104,15 @@ def _solve(mesh: Mesh, k: int, kind: str, name: str) -> Basis:
         raise MeshError(f"{name}: the eigensolver returned non-finite values ({kind} Laplacian)")
     order = np.argsort(evals)
     evals, evecs = evals[order], evecs[:, order]
+    # The mesh is connected (its largest component), so only lambda_0 is 0, up to round-off;
+    # a second eigenvalue <= 0 means the weights lost their precision (cotangents of
+    # slivers) and the basis is not one.
+    if k > 1 and not evals[1] > 0:
+        hint = "; try the robust Laplacian" if kind == "cotan" else ""
+        raise MeshError(
+            f"{name}: the second eigenvalue of its {kind} Laplacian is {evals[1]:.3g}, not "
+            f"positive as on any connected surface: triangles too thin for its weights{hint}"
+        )
     # Fix the sign of each eigenvector so results do not depend on ARPACK internals.
     flip = np.sign(evecs[np.argmax(np.abs(evecs), axis=0), np.arange(k)])
     evecs = evecs * flip
