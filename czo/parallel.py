@@ -36,7 +36,15 @@ from typing import Any, Protocol
 
 from threadpoolctl import threadpool_limits
 
-__all__ = ["Runner", "LocalRunner", "runner_for", "is_dask_client", "iter_tasks", "run_tasks"]
+__all__ = [
+    "Runner",
+    "LocalRunner",
+    "runner_for",
+    "is_dask_client",
+    "check_executor",
+    "iter_tasks",
+    "run_tasks",
+]
 __all__ += ["iter_in_processes", "n_cores"]
 
 
@@ -95,10 +103,29 @@ def is_dask_client(executor: object) -> bool:
     return all(callable(getattr(executor, a, None)) for a in ("scatter", "submit", "gather"))
 
 
+def check_executor(executor: object) -> None:
+    """Raise ``TypeError`` unless ``executor`` is ``None``, executor-like (``submit`` and
+    ``map``, as :class:`concurrent.futures.Executor`) or a Dask client."""
+    if executor is None or is_dask_client(executor):
+        return
+    if not all(callable(getattr(executor, a, None)) for a in ("submit", "map")):
+        raise TypeError(
+            "executor must be a concurrent.futures.Executor, a dask.distributed.Client or "
+            f"None, got a {type(executor).__name__}"
+        )
+
+
 def runner_for(executor: Executor | Any | None) -> LocalRunner | Runner:
     """A :class:`Runner` for an executor, a Dask client, or ``None`` (a local thread pool).
 
-    The result is a context manager."""
+    The result is a context manager.
+
+    Raises
+    ------
+    TypeError
+        Anything else (:func:`check_executor`).
+    """
+    check_executor(executor)
     if is_dask_client(executor):
         from czo.cluster import DaskRunner
 
@@ -111,8 +138,10 @@ def iter_tasks(fn: Callable, items: Sequence, executor: Executor | Any | None = 
 
     BLAS is limited to one thread per task while the tasks run, so the pools never stack.
     ``executor`` may be any :class:`concurrent.futures.Executor` or a
-    ``dask.distributed.Client`` (then ``fn`` is shipped with every task: keep it small).
+    ``dask.distributed.Client`` (then ``fn`` is shipped with every task: keep it small);
+    anything else is a ``TypeError`` (:func:`check_executor`).
     """
+    check_executor(executor)
     items = list(items)
     if executor is None and len(items) <= 1:
         yield from (fn(x) for x in items)

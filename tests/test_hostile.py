@@ -1286,3 +1286,13 @@ def test_a_cotan_laplacian_without_precision_is_refused():
                        r"is -[\d.e-]+, not positive.*try the robust Laplacian"):  # fmt: skip
         compute_basis(strip, 8, cache=False)
     assert compute_basis(strip, 8, laplacian="robust", cache=False).evals[1] > 0
+
+
+def test_an_executor_that_is_not_one_says_what_to_pass(coll, shapes, network):
+    """A string or a core count for ``executor`` was an AttributeError deep in a stage."""
+    what = "executor must be a concurrent.futures.Executor, a dask.distributed.Client or None"
+    with pytest.raises(TypeError, match=f"{what}, got a int"):
+        czo.prepare_shapes(coll.meshes, K_FINAL, n_samples=int(SAMPLES), cache=False, executor=2)
+    method = czo.ConsistentZoomOut(k_init=6, k_final=K_FINAL, step=3, executor="threads")
+    with pytest.raises(TypeError, match=f"{what}, got a str"):
+        method.fit(shapes, network)
