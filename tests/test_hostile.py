@@ -1296,3 +1296,21 @@ def test_an_executor_that_is_not_one_says_what_to_pass(coll, shapes, network):
     method = czo.ConsistentZoomOut(k_init=6, k_final=K_FINAL, step=3, executor="threads")
     with pytest.raises(TypeError, match=f"{what}, got a str"):
         method.fit(shapes, network)
+
+
+@pytest.mark.parametrize("command", ["sync", "export", "show"])
+def test_an_output_that_is_a_pipe_is_refused(command, data, tmp_path):
+    """Checking whether an existing --out / --png is a result or a picture opened it for
+    reading: on a named pipe that waited for a writer forever."""
+    import os
+
+    pipe = tmp_path / {"sync": "r.npz", "export": "a.map", "show": "a.png"}[command]
+    os.mkfifo(pipe)
+    argv = {
+        "sync": [*_sync_args(data, pipe), "--cache", str(tmp_path / "cache")],
+        "export": ["export", data / "result.npz", "shape_00", "shape_01", "-o", pipe],
+        "show": ["show", data / "result.npz", "shape_00", "shape_01", "--png", pipe],
+    }[command]
+    option = "--png" if command == "show" else "--out"
+    assert_clean_error(run_czo(*argv, timeout=60), f"{option} {pipe} is not a regular file")
+    assert not (tmp_path / "cache").exists()

@@ -153,11 +153,14 @@ def check_out(path: Path, kind: str = "result") -> None:
     Raises
     ------
     CLIError
-        A folder, a missing or read-only output folder, a read-only file, or a file that
-        must not be replaced; the message names the path.
+        A folder, a pipe or device, a missing or read-only output folder, a read-only file,
+        or a file that must not be replaced; the message names the path.
     """
     if path.is_dir():
         raise CLIError(f"--out {path} is a folder; give a file name such as result.npz")
+    if path.exists() and not path.is_file():
+        # Reading a pipe to see whether it is a result would wait for a writer forever.
+        raise CLIError(f"--out {path} is not a regular file (a pipe or a device?)")
     reason = unwritable_reason(path.parent)
     if reason is not None:
         raise CLIError(f"--out {path}: the output folder {path.parent} {reason}")
@@ -188,11 +191,13 @@ def check_png_out(path: Path) -> None:
     Raises
     ------
     CLIError
-        A folder, an unwritable folder, a read-only file or a file that is not a PNG
-        picture; the message names the path.
+        A folder, a pipe or device, an unwritable folder, a read-only file or a file that
+        is not a PNG picture; the message names the path.
     """
     if path.is_dir():
         raise CLIError(f"--png {path} is a folder; give a file name such as map.png")
+    if path.exists() and not path.is_file():
+        raise CLIError(f"--png {path} is not a regular file (a pipe or a device?)")
     existing = path.parent
     while not (existing.exists() or existing == existing.parent):
         existing = existing.parent
