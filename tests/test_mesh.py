@@ -1,3 +1,5 @@
+import warnings
+
 import numpy as np
 import pytest
 
@@ -64,7 +66,9 @@ def test_obj_and_ply_through_trimesh(tmp_path, suffix):
 )
 def test_bad_meshes_name_the_file(tmp_path, text, message):
     p = write(tmp_path, text, "broken.off")
-    with pytest.raises(MeshError, match=message) as exc:
+    # A degenerate face is removed with a warning before the error.
+    with pytest.raises(MeshError, match=message) as exc, warnings.catch_warnings():
+        warnings.filterwarnings("ignore", ".*removed .* degenerate", UserWarning)
         load_mesh(p)
     assert "broken.off" in str(exc.value)
 
