@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import re
 import shutil
 import signal
 import subprocess
+import sys
 import textwrap
 import warnings
 from concurrent.futures import ThreadPoolExecutor
@@ -726,6 +728,27 @@ def test_interrupted_sync_keeps_the_old_result(sig, where, rc, data, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         ["meshes", "maps0", "maps1_fit", "maps0_fit", "result.npz"]
     )
+
+
+@pytest.mark.slow
+def test_a_reader_that_went_away_ends_the_run_quietly(data, tmp_path):
+    # czo sync ... | head -0: stdout is a pipe whose reader has closed it before czo writes.
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    argv = [*_sync_args(data, tmp_path / "r.npz"), "--cache", str(data / "cache")]
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "czo.cli", *argv],
+            stdout=write_end, stderr=subprocess.PIPE, text=True, env=env, timeout=300,
+        )  # fmt: skip
+    finally:
+        os.close(write_end)
+    assert proc.returncode == 128 + signal.SIGPIPE, proc.stderr
+    assert proc.stderr == ""  # no traceback, no "error: Broken pipe"
+    # The summary comes after the result, which is whole: the same maps as the fixture's.
+    new, old = czo.load(tmp_path / "r.npz"), czo.load(data / "result.npz")
+    assert np.array_equal(new.p2p(0, 1), old.p2p(0, 1))
 
 
 @pytest.mark.slow

@@ -22,6 +22,8 @@ the command with exit status 1 and one line ``czo: error: ...`` on stderr (libra
 from __future__ import annotations
 
 import argparse
+import os
+import select
 import signal
 import sys
 import threading
@@ -113,13 +115,25 @@ def _termination_raises() -> Iterator[None]:
             signal.signal(sig, handler)
 
 
+def _stdout_gone() -> bool:
+    """Whether stdout is a pipe whose reader has closed it (a broken pipe elsewhere, e.g. to
+    a worker process, is an error like any other)."""
+    try:
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poll.poll(0))
+    except (OSError, ValueError, AttributeError):  # no file descriptor (redirected in-process)
+        return False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``czo`` with ``argv`` (default ``sys.argv[1:]``); return the exit status.
 
     0 on success, 1 on bad input (one line ``czo: error: ...`` on stderr), 2 on wrong usage,
     130 after Ctrl-C (SIGINT) and 128 + N after signal N (SIGTERM: 143, SIGHUP: 129): an
     interrupted command leaves every file it was writing as it was before (atomic writes)
-    and no temporary file behind.
+    and no temporary file behind.  141 (SIGPIPE), silently, when the reader of the output
+    went away (``czo ... | head``), as other command-line tools do.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -133,6 +147,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             return args.func(args)
         except (ValueError, OSError) as exc:
+            if isinstance(exc, BrokenPipeError) and _stdout_gone():
+                # Further output (and the interpreter's last flush) goes nowhere.
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+                return 128 + signal.SIGPIPE
             # ValueError covers every czo.errors.CZOError and CLIError.
             _close_bars()
             print(f"czo: error: {exc}", file=sys.stderr)
