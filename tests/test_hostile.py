@@ -599,6 +599,10 @@ CASES: dict[str, Case] = {
     "show png in a read-only folder": Case(
         _readonly_dir, lambda w: [*_show(w), "--png", str(w / "ro" / "sub" / "a.png")]
     ),
+    "show curves of one pair": Case(  # --curves draws every pair: A B would be ignored
+        lambda w: ("--curves", "shape_00", "shape_01"),
+        lambda w: [*_show(w), "--curves", "--gt", str(w), "--png", str(w / "c.png")],
+    ),
 }
 
 

@@ -25,6 +25,12 @@ def cmd_show(args: argparse.Namespace) -> int:
     check_png_out(png)
     result, meta = read_result(args.result)
     if args.curves:
+        if args.a is not None:
+            named = " ".join(n for n in (args.a, args.b) if n is not None)
+            raise CLIError(
+                f"show --curves draws every ground-truth pair of the result, not {named}: "
+                "give either A B or --curves"
+            )
         if args.gt is None:
             raise CLIError("show --curves needs --gt DATASET_DIR (a folder with dataset.toml)")
         return _show_curves(result, meta, args.gt, png)
