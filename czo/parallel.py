@@ -10,7 +10,8 @@
   thread per task so that pools never stack.  Two exceptions to the default thread pool,
   for work that holds the GIL: the eigenbases of :func:`~czo.geometry.shape.prepare_shapes`
   and the probes of :func:`~czo.evaluation.quality.network_probes` run in worker processes
-  (:func:`iter_in_processes`) when they are enough work.
+  (:func:`iter_in_processes`) when they are enough work, as many as the default pool's or
+  a given thread pool's threads (:func:`process_count`).
 * ``n_jobs`` -- threads inside ONE nearest-neighbour search
   (:func:`czo.maps.knn.nearest_neighbors` and the functions that end in one, e.g.
   :func:`czo.maps.convert.p2p_from_fmap`, :func:`czo.sync.zoomout.zoomout`,
@@ -45,7 +46,7 @@ __all__ = [
     "iter_tasks",
     "run_tasks",
 ]
-__all__ += ["iter_in_processes", "n_cores"]
+__all__ += ["iter_in_processes", "process_count", "n_cores"]
 
 
 class Runner(Protocol):
@@ -175,10 +176,28 @@ def _recording(fn: Callable, args: tuple) -> tuple[bool, Any, list]:
     return ok, value, [(str(w.message), w.category) for w in caught]
 
 
-def iter_in_processes(fn: Callable, arg_tuples: Sequence[tuple]) -> Iterator:
-    """Yield ``fn(*args)`` for every ``args`` in order, computed in ``n_cores()`` worker
-    processes, for work whose library calls hold the GIL (threads would run it one task
-    after the other).
+def process_count(executor: Executor | Any | None, n_tasks: int) -> int:
+    """Worker processes for ``n_tasks`` tasks whose library calls hold the GIL, given the
+    executor a caller was handed: :func:`n_cores` for the default ``None``, the thread
+    count of a :class:`~concurrent.futures.ThreadPoolExecutor` (``--jobs N``: its threads
+    would run such tasks one after the other), 0 for any other executor or a Dask client
+    (they place tasks themselves); at most ``n_tasks``, and 0 where that is below 2."""
+    if executor is None:
+        workers = n_cores()
+    elif isinstance(executor, ThreadPoolExecutor):
+        workers = executor._max_workers  # the pool's size (no public accessor)
+    else:
+        return 0
+    workers = min(workers, n_tasks)
+    return workers if workers >= 2 else 0
+
+
+def iter_in_processes(
+    fn: Callable, arg_tuples: Sequence[tuple], workers: int | None = None
+) -> Iterator:
+    """Yield ``fn(*args)`` for every ``args`` in order, computed in ``workers`` (default
+    :func:`n_cores`) worker processes, for work whose library calls hold the GIL (threads
+    would run it one task after the other).
 
     The workers are joblib's loky executor: reused across calls (one starts in about a
     second), one BLAS thread each, and a script without an ``if __name__ == "__main__"``
@@ -193,7 +212,7 @@ def iter_in_processes(fn: Callable, arg_tuples: Sequence[tuple]) -> Iterator:
     from joblib import Parallel, delayed
 
     arg_tuples = list(arg_tuples)
-    workers = max(1, min(n_cores(), len(arg_tuples)))
+    workers = max(1, min(n_cores() if workers is None else workers, len(arg_tuples)))
     tasks = (delayed(_recording)(fn, args) for args in arg_tuples)
 
     def pool() -> Iterator:  # started by the first next(), inside the try below

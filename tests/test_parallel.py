@@ -2,10 +2,11 @@
 
 import os
 import warnings
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
 import pytest
 
-from czo.parallel import iter_in_processes, n_cores
+from czo.parallel import iter_in_processes, n_cores, process_count
 
 needs_two_cores = pytest.mark.skipif(n_cores() < 2, reason="worker processes need 2 cores")
 
@@ -52,3 +53,16 @@ def test_a_killed_worker_leaves_the_remaining_tasks_to_this_process():
     # The next call gets working processes again.
     again = list(iter_in_processes(_square, [(x, os.getpid()) for x in (2, 4)]))
     assert again == [(4, True), (16, True)]
+
+
+def test_process_count_follows_the_pool_it_replaces():
+    cores = n_cores()
+    assert process_count(None, 100) == (cores if cores >= 2 else 0)
+    assert process_count(None, 1) == 0  # one task: no process worth starting
+    with ThreadPoolExecutor(3) as pool:
+        assert process_count(pool, 100) == 3  # --jobs 3
+        assert process_count(pool, 2) == 2
+    with ThreadPoolExecutor(1) as pool:
+        assert process_count(pool, 100) == 0
+    with ProcessPoolExecutor(2) as pool:
+        assert process_count(pool, 100) == 0  # places its tasks itself

@@ -274,6 +274,7 @@ def test_part_turned_about_its_axis_is_caught_by_the_distortion(pair):
 
 def test_probes_in_worker_processes_equal_the_threads(pair, monkeypatch):
     import dataclasses
+    from concurrent.futures import ThreadPoolExecutor
 
     import czo.evaluation.quality as quality
 
@@ -284,14 +285,20 @@ def test_probes_in_worker_processes_equal_the_threads(pair, monkeypatch):
     calls = []
     in_workers = quality.iter_in_processes
 
-    def spy(fn, args):
-        calls.append(fn)
-        return in_workers(fn, args)
+    def spy(fn, args, workers):
+        calls.append((fn, workers))
+        return in_workers(fn, args, workers)
 
     monkeypatch.setattr(quality, "iter_in_processes", spy)
     monkeypatch.setattr(quality, "PROBE_PROCESS_MIN", 1)
     in_processes = quality.network_probes(meshes, bases, [1, 0])
-    assert calls == [quality_probe]
+    assert calls == [(quality_probe, 2)]
+    # A thread pool's threads (czo sync --jobs N) become processes; one thread stays one.
+    with ThreadPoolExecutor(2) as pool:
+        quality.network_probes(meshes, bases, [1, 0], pool)
+    with ThreadPoolExecutor(1) as pool:
+        quality.network_probes(meshes, bases, [1, 0], pool)
+    assert calls == [(quality_probe, 2)] * 2
     for a, b in zip(in_threads, in_processes, strict=True):
         for f in dataclasses.fields(a):
             np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name))

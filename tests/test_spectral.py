@@ -85,10 +85,12 @@ def test_eigensolver_failure_names_the_mesh(monkeypatch):
 
 def test_bases_in_worker_processes_equal_the_threads_and_keep_warnings(monkeypatch, tmp_path):
     import warnings
+    from concurrent.futures import ThreadPoolExecutor
 
     import czo.geometry.shape as shape_module
     from czo.geometry.mesh import Mesh
     from czo.geometry.shape import prepare_shapes
+    from czo.parallel import n_cores
 
     base = sphere_mesh(600, seed=2)
     # A second, disconnected piece: compute_basis warns, and the warning must reach the caller.
@@ -107,16 +109,16 @@ def test_bases_in_worker_processes_equal_the_threads_and_keep_warnings(monkeypat
     calls = []
     in_workers = shape_module.iter_in_processes
 
-    def spy(fn, arg_tuples):
-        calls.append(len(arg_tuples))
-        return in_workers(fn, arg_tuples)
+    def spy(fn, arg_tuples, workers):
+        calls.append((len(arg_tuples), workers))
+        return in_workers(fn, arg_tuples, workers)
 
     monkeypatch.setattr(shape_module, "iter_in_processes", spy)
-    assert shape_module._in_processes([s.mesh for s in threads], 12, "cotan", False)
+    assert shape_module._process_workers([s.mesh for s in threads], 12, "cotan", False, None)
     with warnings.catch_warnings(record=True) as in_processes:
         warnings.simplefilter("always")
         processes = prepare_shapes(meshes, 12, n_samples=100, cache=tmp_path / "b")
-    assert calls == [4]
+    assert calls == [(4, min(4, n_cores()))]
     for a, b in zip(threads, processes, strict=True):
         assert a.name == b.name
         np.testing.assert_array_equal(a.basis.evecs, b.basis.evecs)
@@ -129,4 +131,14 @@ def test_bases_in_worker_processes_equal_the_threads_and_keep_warnings(monkeypat
     assert len(pieces) == 1 and pieces[0].startswith("two_pieces: 2 connected components")
     # The worker processes wrote the cache; with every basis cached, no processes are started.
     assert len(list((tmp_path / "b").glob("*.npz"))) == 4
-    assert not shape_module._in_processes([s.mesh for s in processes], 12, "cotan", tmp_path / "b")
+    cached = [s.mesh for s in processes]
+    assert not shape_module._process_workers(cached, 12, "cotan", tmp_path / "b", None)
+    # A thread pool of N (czo sync --jobs N) gets N worker processes; one thread, none.
+    calls.clear()
+    with ThreadPoolExecutor(2) as pool, pytest.warns(UserWarning, match="two_pieces: 2 conn"):
+        pooled = prepare_shapes(meshes, 12, n_samples=100, cache=False, executor=pool)
+    assert calls == [(4, 2)]
+    np.testing.assert_array_equal(pooled[3].basis.evecs, threads[3].basis.evecs)
+    with ThreadPoolExecutor(1) as pool:
+        prepare_shapes(meshes[:2], 12, n_samples=100, cache=False, executor=pool)
+    assert calls == [(4, 2)]

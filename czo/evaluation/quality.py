@@ -59,7 +59,7 @@ from czo.geometry.mesh import Mesh
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis
 from czo.maps.result import MapResult
-from czo.parallel import iter_in_processes, n_cores, runner_for
+from czo.parallel import iter_in_processes, process_count, runner_for
 
 __all__ = [
     "QualityProbe",
@@ -598,19 +598,17 @@ def network_probes(
     executor: Executor | Any | None = None,
 ) -> list[QualityProbe]:
     """:func:`quality_probe` of the given shapes (default settings), one task per shape
-    (:func:`czo.parallel.runner_for`: an executor, a Dask client).  By default in worker
-    processes (:func:`czo.parallel.iter_in_processes`) when the shapes have at least
-    :data:`PROBE_PROCESS_MIN` vertices in all, else in a thread pool: the probe's Dijkstra
-    solves and loops hold the GIL (8 FAUST_r shapes: 2.9-3.05 s on one thread, 2.65-2.96
-    s on two, 1.68 s in two processes)."""
+    (:func:`czo.parallel.runner_for`: an executor, a Dask client).  With the default
+    executor or a thread pool, in as many worker processes as its threads
+    (:func:`czo.parallel.iter_in_processes`, :func:`czo.parallel.process_count`) when the
+    shapes have at least :data:`PROBE_PROCESS_MIN` vertices in all, else in the threads:
+    the probe's Dijkstra solves and loops hold the GIL (8 FAUST_r shapes: 2.9-3.05 s on
+    one thread, 2.65-2.96 s on two, 1.68 s in two processes)."""
     shapes = list(shapes)
-    if (
-        executor is None
-        and n_cores() > 1
-        and len(shapes) > 1
-        and sum(meshes[s].n_vertices for s in shapes) >= PROBE_PROCESS_MIN
-    ):
-        return list(iter_in_processes(quality_probe, [(meshes[s], bases[s]) for s in shapes]))
+    workers = process_count(executor, len(shapes))
+    if workers and sum(meshes[s].n_vertices for s in shapes) >= PROBE_PROCESS_MIN:
+        args = [(meshes[s], bases[s]) for s in shapes]
+        return list(iter_in_processes(quality_probe, args, workers))
     with runner_for(executor) as run:
         return run.gather([run.submit(quality_probe, meshes[s], bases[s]) for s in shapes])
 

@@ -14,7 +14,7 @@ from czo.geometry.mesh import Mesh, as_mesh, unit_area
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis, basis_in_cache, compute_basis
 from czo.io.meshes import load_mesh
-from czo.parallel import iter_in_processes, iter_tasks, n_cores
+from czo.parallel import iter_in_processes, iter_tasks, process_count
 from czo.validation import check_indices
 
 
@@ -101,11 +101,12 @@ def prepare_shapes(
     seed : seed of the first sample.
     laplacian, cache : see :func:`czo.geometry.spectral.compute_basis`.
     executor, progress : see :func:`czo.parallel.iter_tasks`; ``progress`` wraps the results.
-        With the default ``executor=None``, bases that are not cached and add up to at
-        least :data:`PROCESS_MIN_WORK` (``vertices x k``) are computed in ``n_cores()``
-        worker processes (joblib's loky executor), smaller jobs in threads; the shapes
-        are the same to the last bit either way, and the workers' warnings are raised
-        here.
+        With the default ``executor=None`` or a ``ThreadPoolExecutor``, bases that are
+        not cached and add up to at least :data:`PROCESS_MIN_WORK` (``vertices x k``)
+        are computed in worker processes (joblib's loky executor), as many as the pool's
+        threads (:func:`czo.parallel.process_count`: ``n_cores()`` by default), smaller
+        jobs in the threads; the shapes are the same to the last bit either way, and the
+        workers' warnings are raised here.
 
     Raises
     ------
@@ -123,8 +124,9 @@ def prepare_shapes(
     task = partial(
         _prepare_one, k=k, n_samples=n_samples, seed=seed, laplacian=laplacian, cache=cache
     )
-    if executor is None and _in_processes(unit, k, laplacian, cache):
-        results = iter_in_processes(task, [(mesh,) for mesh in unit])
+    workers = _process_workers(unit, k, laplacian, cache, executor)
+    if workers:
+        results = iter_in_processes(task, [(mesh,) for mesh in unit], workers)
     else:
         results = iter_tasks(task, unit, executor)
     return list(progress(results) if progress is not None else results)
@@ -132,7 +134,8 @@ def prepare_shapes(
 
 PROCESS_MIN_WORK = 5_000_000
 """Least ``vertices x k``, summed over the shapes whose basis is not cached, for which
-:func:`prepare_shapes` (default executor) computes the bases in worker processes.  ARPACK's
+:func:`prepare_shapes` (default executor or a thread pool) computes the bases in worker
+processes.  ARPACK's
 wrapper holds the GIL, so threads did not run in parallel: 8 shapes of 2000 vertices at
 ``k = 100`` took 2.44 s serially, 2.35 s on two threads and 1.25 s in two processes.  A
 worker process takes about a second to start, which is why small jobs stay in threads."""
@@ -149,9 +152,12 @@ def _prepare_one(
     return Shape(mesh, basis, samples)
 
 
-def _in_processes(meshes: Sequence[Mesh], k: int, laplacian: str, cache) -> bool:
-    """Whether the bases to compute are enough work for worker processes."""
-    if n_cores() < 2 or len(meshes) < 2:
-        return False
+def _process_workers(meshes: Sequence[Mesh], k: int, laplacian: str, cache, executor) -> int:
+    """Worker processes for the bases to compute (0: none, they are too little work or the
+    executor places its tasks itself; :func:`czo.parallel.process_count`)."""
+    if not process_count(executor, len(meshes)):
+        return 0
     todo = [m for m in meshes if not basis_in_cache(m, k, laplacian=laplacian, cache=cache)]
-    return len(todo) >= 2 and sum(m.n_vertices for m in todo) * k >= PROCESS_MIN_WORK
+    if sum(m.n_vertices for m in todo) * k < PROCESS_MIN_WORK:
+        return 0
+    return process_count(executor, len(todo))
