@@ -164,6 +164,16 @@ def test_newer_version_and_corrupt_files(fitted, tmp_path):
     _rewrite(good, short, embeddings=emb)
     with pytest.raises(ResultError, match="corrupt"):
         load_result(short)
+    for key in ("embeddings", "cclb"):  # a NaN edited in: refused, naming the shape
+        with np.load(good) as z:
+            bad = z[key].copy()
+            names = [str(v) for v in z["names"]]
+        bad[-1, 0] = np.nan  # in the last shape
+        nan = tmp_path / f"nan_{key}.npz"
+        _rewrite(good, nan, **{key: bad})
+        with pytest.raises(ResultError, match="non-finite") as exc:
+            load_result(nan)
+        assert repr(names[-1]) in str(exc.value)
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     with pytest.raises(ResultError):

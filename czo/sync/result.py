@@ -188,6 +188,14 @@ class CZOResult:
             raise ResultError("corrupt result file: embedding rows do not match shapes")
         if cclb.shape[0] != len(n) or cclb.shape[2] != emb.shape[1]:
             raise ResultError("corrupt result file: CCLB does not match embeddings")
+        # A NaN edited in would give garbage maps (nearest neighbours of NaN rows), no error.
+        rows_finite = np.isfinite(emb).all(axis=1)
+        for t in range(len(n)):
+            if not (rows_finite[offsets[t] : offsets[t + 1]].all() and np.isfinite(cclb[t]).all()):
+                raise ResultError(
+                    f"corrupt result file: shape {names[t]!r} has non-finite embedding or "
+                    "CCLB values"
+                )
         return cls(
             names=list(names),
             embeddings=[emb[offsets[t] : offsets[t + 1]].astype(np.float64) for t in range(len(n))],
