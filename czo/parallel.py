@@ -223,6 +223,7 @@ def iter_in_processes(
         try:
             ok, value, caught = next(results)
         except Exception as exc:  # the pool's: a task's own error comes back as a value
+            _drop(results)
             first = (str(exc).strip().splitlines() or [""])[0]
             warnings.warn(
                 f"worker processes failed ({type(exc).__name__}: {first}); the "
@@ -235,8 +236,17 @@ def iter_in_processes(
         for message, category in caught:
             warnings.warn(message, category, stacklevel=3)
         if not ok:
+            _drop(results)
             raise value
         yield value
+
+
+def _drop(results: Iterator) -> None:
+    """Close joblib's result generator early, without its warning about the tasks it drops
+    (after an error they do not matter, or they run again here)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", r"\d+ tasks (have been|which were)", UserWarning)
+        results.close()
 
 
 def n_cores() -> int:

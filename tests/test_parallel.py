@@ -1,5 +1,6 @@
 """czo.parallel: tasks in worker processes (errors, warnings, a failing pool)."""
 
+import gc
 import os
 import warnings
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
@@ -39,15 +40,20 @@ def test_results_in_order_from_worker_processes_with_their_warnings():
 @needs_two_cores
 def test_a_task_error_is_raised_as_itself_and_not_rerun():
     with pytest.raises(ValueError, match="task 13 refuses"), warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)  # no fallback warning
-        list(iter_in_processes(_square, [(x, os.getpid()) for x in (2, 13, 4)]))
+        warnings.simplefilter("error")  # no fallback warning, no note on dropped tasks
+        try:
+            list(iter_in_processes(_square, [(x, os.getpid()) for x in (2, 13, 4)]))
+        finally:
+            gc.collect()
 
 
 @needs_two_cores
 def test_a_killed_worker_leaves_the_remaining_tasks_to_this_process():
     args = [(x, os.getpid()) for x in range(5)]
-    with pytest.warns(RuntimeWarning, match="worker processes failed.*run in this process"):
+    with pytest.warns(RuntimeWarning, match="worker processes failed.*run in this process") as w:
         out = list(iter_in_processes(_dies_in_a_worker, args))
+        gc.collect()  # joblib warns about dropped tasks when its generator goes
+    assert len(w) == 1  # joblib's note on the tasks it dropped is not passed on
     assert [v for v, _ in out] == [0, 1, 4, 9, 16]
     assert not out[2][1]  # the task that killed its worker ran here
     # The next call gets working processes again.
