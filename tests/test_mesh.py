@@ -17,6 +17,13 @@ def write(tmp_path, text, name="m.off"):
     return p
 
 
+def test_off_keeps_every_bit_of_a_mesh_far_from_the_origin(tmp_path):
+    rng = np.random.default_rng(0)
+    far = TRI_V * rng.uniform(0.5, 2.0, TRI_V.shape) + 1e8  # 10 digits would round to 1e8 + 1
+    save_off(tmp_path / "far.off", far, TRI_F)
+    np.testing.assert_array_equal(load_mesh(tmp_path / "far.off").vertices, far)
+
+
 def test_off_roundtrip_and_area_normalisation(tmp_path):
     p = tmp_path / "tet.off"
     save_off(p, TRI_V, TRI_F)

@@ -321,9 +321,11 @@ def load_mesh(
 
 
 def save_off(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> None:
-    """Write a triangle mesh as OFF, atomically (:func:`czo.io.atomic.atomic_write`)."""
+    """Write a triangle mesh as OFF, atomically (:func:`czo.io.atomic.atomic_write`), with
+    every float64 coordinate to the last bit (17 significant digits: 10 lost the shape of a
+    mesh far from the origin)."""
     buf = io.StringIO()
     buf.write(f"OFF\n{len(vertices)} {len(faces)} 0\n")
-    np.savetxt(buf, vertices, fmt="%.10g")
+    np.savetxt(buf, vertices, fmt="%.17g")
     np.savetxt(buf, np.column_stack([np.full(len(faces), 3), faces]), fmt="%d")
     atomic_write_text(path, buf.getvalue())
