@@ -156,11 +156,7 @@ def check_out(path: Path, kind: str = "result") -> None:
         A folder, a pipe or device, a missing or read-only output folder, a read-only file,
         or a file that must not be replaced; the message names the path.
     """
-    if path.is_dir():
-        raise CLIError(f"--out {path} is a folder; give a file name such as result.npz")
-    if path.exists() and not path.is_file():
-        # Reading a pipe to see whether it is a result would wait for a writer forever.
-        raise CLIError(f"--out {path} is not a regular file (a pipe or a device?)")
+    _refuse_non_file(path, "--out", "result.npz")
     reason = unwritable_reason(path.parent)
     if reason is not None:
         raise CLIError(f"--out {path}: the output folder {path.parent} {reason}")
@@ -174,8 +170,22 @@ def check_out(path: Path, kind: str = "result") -> None:
     if kind == "map" and (is_result_file(path) or path.suffix.lower() in MESH_SUFFIXES):
         what = "a mesh file" if path.suffix.lower() in MESH_SUFFIXES else "a czo result"
         raise CLIError(f"--out {path} is {what}: refusing to write a map over it")
+    _refuse_read_only(path, "--out")
+
+
+def _refuse_non_file(path: Path, option: str, example: str) -> None:
+    """Refuse an output path that is a folder, a pipe or a device."""
+    if path.is_dir():
+        raise CLIError(f"{option} {path} is a folder; give a file name such as {example}")
+    if path.exists() and not path.is_file():
+        # Reading a pipe to see what it holds would wait for a writer forever.
+        raise CLIError(f"{option} {path} is not a regular file (a pipe or a device?)")
+
+
+def _refuse_read_only(path: Path, option: str) -> None:
+    """Refuse to replace an existing read-only output file."""
     if path.exists() and (not path.stat().st_mode & 0o222 or not os.access(path, os.W_OK)):
-        raise CLIError(f"--out {path} is read-only: refusing to replace it")
+        raise CLIError(f"{option} {path} is read-only: refusing to replace it")
 
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -194,10 +204,7 @@ def check_png_out(path: Path) -> None:
         A folder, a pipe or device, an unwritable folder, a read-only file or a file that
         is not a PNG picture; the message names the path.
     """
-    if path.is_dir():
-        raise CLIError(f"--png {path} is a folder; give a file name such as map.png")
-    if path.exists() and not path.is_file():
-        raise CLIError(f"--png {path} is not a regular file (a pipe or a device?)")
+    _refuse_non_file(path, "--png", "map.png")
     existing = path.parent
     while not (existing.exists() or existing == existing.parent):
         existing = existing.parent
@@ -216,8 +223,7 @@ def check_png_out(path: Path) -> None:
             f"--png {path} exists and is not a PNG picture: refusing to replace it "
             "(an input file?); choose another name"
         )
-    if not path.stat().st_mode & 0o222 or not os.access(path, os.W_OK):
-        raise CLIError(f"--png {path} is read-only: refusing to replace it")
+    _refuse_read_only(path, "--png")
 
 
 def check_out_folder(folder: Path) -> None:
