@@ -135,10 +135,10 @@ def prepare_shapes(
 PROCESS_MIN_WORK = 5_000_000
 """Least ``vertices x k``, summed over the shapes whose basis is not cached, for which
 :func:`prepare_shapes` (default executor or a thread pool) computes the bases in worker
-processes.  ARPACK's
-wrapper holds the GIL, so threads did not run in parallel: 8 shapes of 2000 vertices at
-``k = 100`` took 2.44 s serially, 2.35 s on two threads and 1.25 s in two processes.  A
-worker process takes about a second to start, which is why small jobs stay in threads."""
+processes.  ARPACK's wrapper holds the GIL, so threads did not run in parallel: 8 shapes of
+2000 vertices at ``k = 100`` took 2.44 s serially, 2.35 s on two threads and 1.25 s in two
+processes.  A worker process takes about a second to start, which is why small jobs stay
+in threads."""
 
 
 def _prepare_one(

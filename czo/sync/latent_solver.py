@@ -428,8 +428,9 @@ class TwoLevelPreconditioner:
         sizes = np.cumsum([0] + [len(idx) for idx in self._members])
         threads = len(rows.bounds) - 1
         # Clusters split over the threads by their number of shapes.
-        self._cluster_bounds = np.searchsorted(sizes, np.linspace(0, n, threads + 1)).clip(0, nc)
-        self._cluster_bounds[0], self._cluster_bounds[-1] = 0, nc
+        bounds = np.searchsorted(sizes, np.linspace(0, n, threads + 1)).clip(0, nc)
+        bounds[0], bounds[-1] = 0, nc
+        self._by_cluster = RowBlocks(bounds, rows.pool)
         # Coarse matrix P_c^T W P_c, block (c, d) = sum of T_a^T W_ab T_b over a in c, b in d,
         # in batches of blocks, the batches' products and sums on the threads, added in
         # batch order (the same matrix whatever the threads).
@@ -495,7 +496,6 @@ class TwoLevelPreconditioner:
         a = R3.shape[2]
         out = np.empty_like(R3)
         rows = self.op.rows
-        by_cluster = RowBlocks(self._cluster_bounds, rows.pool)
         rows.map(lambda lo, hi: np.matmul(self.dinv[lo:hi], R3[lo:hi], out=out[lo:hi]))
         r = np.empty((nc, k, a))
 
@@ -504,7 +504,7 @@ class TwoLevelPreconditioner:
                 idx = self._members[c]
                 r[c] = self._T_stack[c].T @ R3[idx].reshape(-1, a)
 
-        by_cluster.map(restrict)
+        self._by_cluster.map(restrict)
         # On this thread with the BLAS threads of the row blocks: SciPy's LAPACK wrappers
         # hold the GIL, so one solve per thread ran one after the other (1000 shapes, 3300
         # coarse unknowns, 99 columns: 0.094 s on two Python threads, 0.053 s on two BLAS
@@ -518,7 +518,7 @@ class TwoLevelPreconditioner:
                 idx = self._members[c]
                 out[idx] += (self._T_stack[c] @ z3[c]).reshape(len(idx), k, a)
 
-        by_cluster.map(prolong)
+        self._by_cluster.map(prolong)
         return out.reshape(R.shape).astype(R.dtype, copy=False)
 
 
