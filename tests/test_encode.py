@@ -13,6 +13,7 @@ from czo.sync.encode import (
     encode_edge,
     encode_on_samples,
     factor_pinv,
+    factor_solve,
     sample_factor,
 )
 
@@ -46,6 +47,17 @@ def test_factor_pinv_equals_lstsq_pinv_at_every_k():
         np.testing.assert_allclose(got, basis_pinv(data, k), rtol=0, atol=1e-12)
         # The least-squares inverse: identity on the sampled basis.
         np.testing.assert_allclose(got @ factor.rows[:, :k], np.eye(k), rtol=0, atol=1e-12)
+
+
+def test_factor_solve_is_the_least_squares_solution_at_every_k():
+    rng = np.random.default_rng(4)
+    rhs = rng.standard_normal((S, 9))
+    for blind in (None, K - 1):  # the Q R path, and the refactorising one below K
+        data = _basis(0, blind_column=blind)
+        factor = sample_factor(data)
+        for k in (1, 7, K - 1):
+            expected = np.linalg.lstsq(data.evecs[data.samples, :k], rhs, rcond=None)[0]
+            np.testing.assert_allclose(factor_solve(factor, k, rhs), expected, rtol=0, atol=1e-11)
 
 
 def test_a_basis_the_samples_do_not_determine_fails_at_the_same_k():

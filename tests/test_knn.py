@@ -2,8 +2,17 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
+from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import compute_basis
-from czo.maps.knn import mutual_nearest_neighbors, nearest_neighbors, nearest_neighbors_checked
+from czo.maps.knn import (
+    Patches,
+    mutual_nearest_neighbors,
+    nearest_neighbors,
+    nearest_neighbors_checked,
+    nearest_neighbors_pruned,
+    patches_from_positions,
+    patches_from_seeds,
+)
 from tests.conftest import sphere_mesh
 
 
@@ -140,3 +149,118 @@ def test_checked_search_is_the_float64_search_with_near_ties():
         np.testing.assert_array_equal(nearest_neighbors_checked(X, Y, n_jobs=n_jobs), exact)
     with pytest.raises(ValueError, match="do not match"):
         nearest_neighbors_checked(X, Y[:, :5])
+
+
+@pytest.fixture(scope="module")
+def sphere_embeddings():
+    """Two spectral embeddings of one surface, as ZoomOut searches them: the queries are
+    the basis rows ``(n, 40)`` of a jittered sphere, the points those of another
+    triangulation through a near-orthogonal functional map; and the points' patches."""
+    rng = np.random.default_rng(3)
+    mesh_x, mesh_y = sphere_mesh(3000, seed=1), sphere_mesh(2500, seed=2)
+    bx = compute_basis(mesh_x, 40, cache=False)
+    by = compute_basis(mesh_y, 40, cache=False)
+    # A functional map S_y -> S_x: identity up to the eigenspaces' rotations, plus noise.
+    fmap = np.linalg.qr(np.eye(40) + 0.05 * rng.standard_normal((40, 40)))[0]
+    Y = by.evecs @ fmap.T
+    seeds = farthest_point_sampling(mesh_y.vertices, 250, seed=0)
+    return bx.evecs, Y, patches_from_seeds(mesh_y.vertices, seeds), mesh_x
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_pruned_search_is_the_full_search_on_surface_embeddings(sphere_embeddings, n_jobs):
+    X, Y, patches, mesh_x = sphere_embeddings
+    ref = brute(X, Y)
+    got = nearest_neighbors_pruned(X, Y, patches, dtype=np.float64, n_jobs=n_jobs)
+    np.testing.assert_array_equal(got, ref)
+    # Queries in the order of their own surface patches (shared candidates): the same map.
+    order_x = patches_from_seeds(
+        mesh_x.vertices, farthest_point_sampling(mesh_x.vertices, 300)
+    ).order
+    np.testing.assert_array_equal(
+        nearest_neighbors_pruned(X, Y, patches, query_order=order_x, dtype=np.float64), ref
+    )
+    # float32 candidates: the float32 full search's map, up to near-ties.
+    f32 = nearest_neighbors_pruned(X, Y, patches, query_order=order_x, n_jobs=n_jobs)
+    assert (f32 == ref).mean() > 0.999
+    assert (f32 == nearest_neighbors(X, Y, dtype=np.float32)).mean() > 0.999
+
+
+def test_pruned_search_is_exact_for_any_partition():
+    # No surface: Gaussian points, patches from random seeds (large, overlapping radii),
+    # and from every point its own patch; duplicates and queries on the points.
+    rng = np.random.default_rng(11)
+    Y = rng.standard_normal((700, 12))
+    Y[650:] = Y[:50]  # duplicate points (tie: either copy)
+    X = np.vstack([rng.standard_normal((1001, 12)), Y[100:140]])
+    ref_dist = cdist(X, Y).min(axis=1)
+    for seeds in (rng.choice(700, 37, replace=False), np.arange(700), np.array([5])):
+        patches = patches_from_seeds(Y, seeds)
+        assert patches.n_patches == seeds.size and patches.n_points == 700
+        got = nearest_neighbors_pruned(X, Y, patches, dtype=np.float64)
+        np.testing.assert_allclose(np.linalg.norm(X - Y[got], axis=1), ref_dist, rtol=0, atol=1e-12)
+        # The nearest point itself, or a copy of it: the rows are equal.
+        np.testing.assert_array_equal(Y[got], Y[brute(X, Y)])
+        np.testing.assert_array_equal(got[1001:], np.arange(100, 140))  # each query on its point
+
+
+def test_pruned_search_keeps_a_far_patch_whose_edge_holds_the_nearest_point():
+    # On a line: patch A = {0}, patch B = {0.3, 1, ..., 10} represented by 10.  From 0.2 the
+    # nearest representative is 0 (0.2 away), but the nearest point is 0.3, in B, whose
+    # representative is 9.8 away: only B's full radius (9.7) keeps it.
+    line = np.r_[0.0, 0.3, np.arange(1.0, 11.0)]
+    Y = np.column_stack([line, np.zeros((line.size, 2))])
+    patches = Patches(np.arange(line.size), np.array([0, 1, line.size]), np.array([0, 11]))
+    # (Queries share the candidates of their tile, so all of these are near 0.)
+    X = np.column_stack([np.array([0.2, 0.1, 0.16]), np.zeros((3, 2))])
+    for dtype in (np.float64, np.float32):
+        got = nearest_neighbors_pruned(X, Y, patches, dtype=dtype)
+        np.testing.assert_array_equal(got, [1, 0, 1])
+
+
+def test_patches_from_seeds_partitions_the_rows():
+    rng = np.random.default_rng(2)
+    pts = rng.standard_normal((500, 3))
+    seeds = np.array([3, 77, 200, 499])
+    p = patches_from_seeds(pts, seeds)
+    np.testing.assert_array_equal(np.sort(p.order), np.arange(500))
+    assert p.starts[0] == 0 and p.starts[-1] == 500 and (np.diff(p.starts) > 0).all()
+    np.testing.assert_array_equal(p.order[p.reps], seeds)  # each seed represents its patch
+    # Each row is in the patch of its nearest seed.
+    nearest = cdist(pts, pts[seeds]).argmin(axis=1)
+    for t in range(4):
+        assert (nearest[p.order[p.starts[t] : p.starts[t + 1]]] == t).all()
+
+
+def test_patches_from_positions_are_compact_and_about_as_many_as_asked():
+    mesh = sphere_mesh(4000, seed=5)  # unit area
+    for wanted in (40, 400):
+        p = patches_from_positions(mesh.vertices, wanted)
+        assert 0.85 * wanted <= p.n_patches <= 1.15 * wanted
+        np.testing.assert_array_equal(np.sort(p.order), np.arange(4000))
+        assert (np.diff(p.starts) > 0).all()
+        # Each patch lies within a few cell sizes of its representative.
+        cell = np.sqrt(1.0 / wanted)
+        label = np.repeat(np.arange(p.n_patches), np.diff(p.starts))
+        rep = mesh.vertices[p.order[p.reps]][label]
+        assert np.linalg.norm(mesh.vertices[p.order] - rep, axis=1).max() < 2.0 * cell
+    # Degenerate inputs: one row, identical rows, more patches than rows.
+    assert patches_from_positions(np.zeros((1, 3)), 10).n_patches == 1
+    assert patches_from_positions(np.ones((50, 3)), 10).n_patches == 1
+    assert patches_from_positions(np.eye(3), 10).n_patches == 3
+    with pytest.raises(ValueError, match="finite"):
+        patches_from_positions(np.array([[0.0, np.nan, 0.0]]), 1)
+
+
+def test_pruned_search_refuses_what_does_not_fit(sphere_embeddings):
+    X, Y, patches, _ = sphere_embeddings
+    with pytest.raises(ValueError, match="do not match"):
+        nearest_neighbors_pruned(X[:, :5], Y, patches)
+    with pytest.raises(ValueError, match="patches of 2500 points for 2499 rows"):
+        nearest_neighbors_pruned(X, Y[:-1], patches)
+    with pytest.raises(ValueError, match="query_order"):
+        nearest_neighbors_pruned(X, Y, patches, query_order=np.arange(5))
+    pts = np.zeros((10, 3))
+    for bad in ([], [1, 1], [3, 10], [-1]):
+        with pytest.raises(ValueError, match="seeds"):
+            patches_from_seeds(pts, np.array(bad, dtype=np.int64))

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from czo.datasets.synthetic import make_pair
+from czo.geometry.shape import mesh_patches
 from czo.geometry.spectral import compute_basis
 from czo.sync.zoomout import dimension_schedule, zoomout
 from tests.conftest import mean_error
@@ -34,6 +35,19 @@ def test_recovers_the_map_between_two_triangulations_of_one_surface(pair):
     # Exact recovery up to the triangulations: within about one edge length.
     assert e1 < 1.0 * edge
     assert res.fmap_ji.shape == (60, 60)
+
+
+def test_patches_prune_the_dense_search_to_the_same_map(pair):
+    coll, (b0, b1) = pair
+    init = coll.noisy_map(0, 1, 0.08, np.random.default_rng(0))
+    kw = dict(k_init=10, k_final=60, step=5, n_samples=800, seed=2)
+    plain = zoomout(init, b0, b1, **kw)
+    p0, p1 = (mesh_patches(m) for m in coll.meshes)
+    assert 0.85 * 300 <= p1.n_patches <= 1.15 * 300  # about ten vertices each
+    pruned = zoomout(init, b0, b1, patches_i=p0, patches_j=p1, **kw)
+    np.testing.assert_array_equal(pruned.fmap_ji, plain.fmap_ji)
+    # Both dense searches in float32: the same map up to near-ties.
+    assert (pruned.p2p_ij == plain.p2p_ij).mean() > 0.999
 
 
 def test_full_mesh_mode_and_validation(pair):

@@ -15,7 +15,7 @@ from concurrent.futures import Executor
 
 import numpy as np
 
-from czo.geometry.shape import Shape
+from czo.geometry.shape import Shape, mesh_patches
 from czo.maps.convert import fmap_from_p2p, p2p_from_fmap
 from czo.maps.network import MapNetwork
 from czo.maps.result import EdgeMapsResult
@@ -45,12 +45,20 @@ class _EdgeFromFmap:
 
     def __init__(self, shapes: Sequence[Shape], fmaps: Mapping[tuple[int, int], np.ndarray]):
         self.evecs = [s.basis.evecs for s in shapes]
+        self.patches = [mesh_patches(s.mesh) for s in shapes]  # the exact map, pruned search
         self.fmaps = fmaps
 
     def __call__(self, edge: tuple[int, int]) -> np.ndarray:
         i, j = edge
         # p2p_from_fmap(C_ab, Phi_a, Phi_b) returns T_ba; here a = j, b = i.
-        return p2p_from_fmap(self.fmaps[(j, i)], self.evecs[j], self.evecs[i], n_jobs=1)
+        return p2p_from_fmap(
+            self.fmaps[(j, i)],
+            self.evecs[j],
+            self.evecs[i],
+            n_jobs=1,
+            patches_i=self.patches[j],
+            patches_j=self.patches[i],
+        )
 
 
 def edge_maps_from_fmaps(

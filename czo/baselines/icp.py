@@ -22,7 +22,7 @@ from concurrent.futures import Executor
 import numpy as np
 
 from czo.baselines.common import EdgeMapsResult
-from czo.geometry.shape import Shape
+from czo.geometry.shape import Shape, mesh_patches
 from czo.maps.convert import p2p_from_fmap
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.parallel import run_tasks
@@ -51,6 +51,7 @@ class _EdgeICP:
 
     def __init__(self, shapes: Sequence[Shape], maps: dict, k: int, n_iter: int):
         self.shapes, self.maps, self.k, self.n_iter = shapes, maps, k, n_iter
+        self.patches = [mesh_patches(s.mesh) for s in shapes]  # the exact dense map, pruned
 
     def __call__(self, edge: tuple[int, int]) -> np.ndarray:
         i, j = edge
@@ -65,7 +66,14 @@ class _EdgeICP:
                 break
             sub = new
             fmap_ji = orthogonal_procrustes(phi_i, phi_j[sub])
-        return p2p_from_fmap(fmap_ji, sj.basis.evecs, si.basis.evecs, n_jobs=1)
+        return p2p_from_fmap(
+            fmap_ji,
+            sj.basis.evecs,
+            si.basis.evecs,
+            n_jobs=1,
+            patches_i=self.patches[j],
+            patches_j=self.patches[i],
+        )
 
 
 class SpectralICP:

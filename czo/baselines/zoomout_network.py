@@ -9,7 +9,7 @@ from concurrent.futures import Executor
 import numpy as np
 
 from czo.baselines.common import EdgeMapsResult
-from czo.geometry.shape import Shape
+from czo.geometry.shape import Shape, mesh_patches
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.parallel import run_tasks
 from czo.sync.zoomout import dimension_schedule, zoomout
@@ -23,6 +23,8 @@ class _EdgeZoomOut:
     def __init__(self, shapes: Sequence[Shape], maps: dict, k_init: int, k_final: int, step: int):
         self.shapes, self.maps = shapes, maps
         self.k_init, self.k_final, self.step = k_init, k_final, step
+        # Once per shape for all its edges (about 5 ms per 5k-vertex shape).
+        self.patches = [mesh_patches(s.mesh) for s in shapes]
 
     def __call__(self, edge: tuple[int, int]) -> np.ndarray:
         i, j = edge
@@ -36,6 +38,8 @@ class _EdgeZoomOut:
             step=self.step,
             samples_i=si.samples,
             samples_j=sj.samples,
+            patches_i=self.patches[i],
+            patches_j=self.patches[j],
             n_jobs=1,
         ).p2p_ij
 
@@ -45,7 +49,8 @@ class ZoomOutNetwork:
 
     Each map ``T_ij : S_i -> S_j`` is refined by :func:`czo.sync.zoomout.zoomout` with the
     dimension schedule ``k_init, k_init + step, ..., k_final`` on the shapes' samples
-    (:attr:`czo.geometry.shape.Shape.samples`), and the dense map is recovered at ``k_final``.
+    (:attr:`czo.geometry.shape.Shape.samples`), and the dense map is recovered at ``k_final``
+    (a search pruned by the shapes' patches, :func:`czo.geometry.shape.mesh_patches`).
     Edges are independent: ``T_ij`` and ``T_ji`` do not see each other.
 
     Parameters

@@ -14,6 +14,7 @@ from czo.geometry.mesh import Mesh, as_mesh, unit_area
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis, basis_in_cache, compute_basis
 from czo.io.meshes import load_mesh
+from czo.maps.knn import Patches, patches_from_positions
 from czo.parallel import iter_in_processes, iter_tasks, process_count
 from czo.validation import check_indices
 
@@ -62,6 +63,26 @@ class Shape:
     @property
     def n_vertices(self) -> int:
         return self.mesh.n_vertices
+
+
+PATCH_VERTICES = 10
+"""Vertices per patch of :func:`mesh_patches`: on 5k-vertex shapes at ``k = 100`` the
+distances to the representatives and those to the candidate patches cost about the same
+there (docs/benchmarks.md, "Pruned nearest neighbours")."""
+
+
+def mesh_patches(mesh: Mesh) -> Patches:
+    """Surface patches of about :data:`PATCH_VERTICES` vertices, the index of a pruned
+    search among the mesh's vertices, e.g. rows of its eigenbasis
+    (:func:`czo.maps.knn.nearest_neighbors_pruned`; built by
+    :func:`czo.maps.knn.patches_from_positions`, about 3 ms for 5k vertices).
+
+    Returns
+    -------
+    Patches
+        Of the ``n_vertices`` rows.
+    """
+    return patches_from_positions(mesh.vertices, mesh.n_vertices // PATCH_VERTICES)
 
 
 def _as_unit_mesh(item, t: int) -> Mesh:

@@ -52,12 +52,14 @@ from scipy.spatial import cKDTree
 from czo.evaluation.quality import QualityProbe, map_quality, orientation_score, quality_probe
 from czo.geometry.mesh import Mesh
 from czo.geometry.sampling import farthest_point_sampling
+from czo.geometry.shape import mesh_patches
 from czo.geometry.spectral import Basis
 from czo.initial_maps.consensus import choose_hypotheses
 from czo.initial_maps.features import ShapeFeatures
 from czo.initial_maps.fmap_solve import fmap_from_features
 from czo.initial_maps.rigid import fit_similarity, rigid_icp
 from czo.maps.convert import p2p_from_fmap
+from czo.maps.knn import Patches
 from czo.parallel import Runner, runner_for
 
 __all__ = [
@@ -165,6 +167,8 @@ def _candidates(
     probe_i: QualityProbe,
     probe_j: QualityProbe,
     samples_i: np.ndarray,
+    patches_i: Patches,
+    patches_j: Patches,
     fmap_ji: np.ndarray,
     fmap_ij: np.ndarray | None,
     hypotheses: tuple[str, ...],
@@ -175,8 +179,8 @@ def _candidates(
     edge (``None`` when it is not in the network)."""
     evecs_i, evecs_j = feat_i.basis.evecs, feat_j.basis.evecs
     # float32 searches: twice as fast, and the initial maps only start the refinement
-    # (FAUST_r auto init: docs/benchmarks.md).
-    search = {"n_jobs": 1, "dtype": np.float32}
+    # (FAUST_r auto init: docs/benchmarks.md); pruned by the surface patches of S_j.
+    search = {"n_jobs": 1, "dtype": np.float32, "patches_i": patches_j, "patches_j": patches_i}
     names, maps = ["fmap"], [p2p_from_fmap(fmap_ji, evecs_j, evecs_i, **search)]
     if "transpose" in hypotheses and fmap_ij is not None:
         names.append("transpose")
@@ -241,6 +245,7 @@ def choose_on_network(
     fps = run.gather([run.submit(_samples, parts[s], seed) for s in used])
     samples = dict(zip(used, fps, strict=True))
     probes = {s: run.submit(_probe, parts[s], bases[s], seed) for s in used}
+    patches = {s: run.submit(mesh_patches, parts[s]) for s in used}
     fmaps = {(i, j): run.submit(_solve, features[j], features[i], weights) for i, j in free}
     tasks = [
         run.submit(
@@ -252,6 +257,8 @@ def choose_on_network(
             probes[i],
             probes[j],
             samples[i],
+            patches[i],
+            patches[j],
             fmaps[(i, j)],
             fmaps.get((j, i)),
             hyp,

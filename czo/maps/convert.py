@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from czo.errors import MapError, MeshError
-from czo.maps.knn import nearest_neighbors
+from czo.maps.knn import Patches, nearest_neighbors, nearest_neighbors_pruned
 from czo.validation import check_indices
 
 __all__ = [
@@ -132,6 +132,8 @@ def p2p_from_fmap(
     *,
     n_jobs: int | None = None,
     dtype: type = np.float64,
+    patches_i: Patches | None = None,
+    patches_j: Patches | None = None,
 ) -> np.ndarray:
     """Eq. (2): ``T_ji`` from ``C_ij`` by nearest neighbours.
 
@@ -144,6 +146,11 @@ def p2p_from_fmap(
     n_jobs : threads of the search (:func:`czo.maps.knn.nearest_neighbors`).
     dtype : arithmetic of the search: np.float64 (exact) or np.float32 (about twice as
         fast; near-ties may go the other way).
+    patches_i : :class:`~czo.maps.knn.Patches` of the vertices of ``S_i`` (the points
+        searched, e.g. :func:`czo.geometry.shape.mesh_patches`): the search skips the
+        patches that cannot hold a nearest point (:func:`czo.maps.knn.nearest_neighbors_pruned`;
+        the same map, up to exact ties).
+    patches_j : patches of ``S_j`` (the queries), which order the pruned search's tiles.
 
     Returns
     -------
@@ -151,8 +158,16 @@ def p2p_from_fmap(
         ``T_ji(p) = argmin_q || C_ij Phi_i(q) - Phi_j(p) ||``.
     """
     k_j, k_i = fmap_ij.shape
-    return nearest_neighbors(
-        evecs_j[:, :k_j], evecs_i[:, :k_i] @ fmap_ij.T, n_jobs=n_jobs, dtype=dtype
+    queries, points = evecs_j[:, :k_j], evecs_i[:, :k_i] @ fmap_ij.T
+    if patches_i is None:
+        return nearest_neighbors(queries, points, n_jobs=n_jobs, dtype=dtype)
+    return nearest_neighbors_pruned(
+        queries,
+        points,
+        patches_i,
+        query_order=None if patches_j is None else patches_j.order,
+        dtype=dtype,
+        n_jobs=n_jobs,
     )
 
 

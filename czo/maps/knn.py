@@ -7,7 +7,10 @@ Query-row by point-column tiles keep the score block in cache and memory bounded
 
 Exact search, because trees are slower at these dimensions and approximate indexes lose
 recall on cross-shape spectral embeddings (measurements: docs/benchmarks.md, "Design
-measurements").
+measurements").  Spectral embeddings of a surface are a 2-manifold in their 20–200
+dimensions, though: :func:`nearest_neighbors_pruned` groups the points by surface patches
+(:class:`Patches`) and skips, by the triangle inequality, every patch that cannot hold a
+query's nearest point, with the same minimiser as the full search.
 
 ``dtype=np.float64`` (default) is exact up to float64 rounding of the expansion (relative
 ~1e-12 of ``||y||^2``); ``dtype=np.float32`` is about twice as fast but can swap near-ties.
@@ -18,11 +21,21 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
-__all__ = ["nearest_neighbors", "nearest_neighbors_checked", "mutual_nearest_neighbors"]
+__all__ = [
+    "Patches",
+    "patches_from_positions",
+    "patches_from_seeds",
+    "nearest_neighbors",
+    "nearest_neighbors_checked",
+    "nearest_neighbors_pruned",
+    "mutual_nearest_neighbors",
+]
 
 # A 256 x 1024 score block, 2 MiB in float64: in a core's L2 for the argmin pass (retuned on
 # ZoomOut's 1000-sample and 5k-vertex searches at d = 20-100: docs/benchmarks.md).
@@ -32,6 +45,11 @@ _COLS = 1024
 _TILE_BYTES = 1 << 21
 # Below this many distance evaluations thread start-up costs more than it saves.
 _PARALLEL_MIN = 2_000_000
+# nearest_neighbors_pruned: query rows whose distances to every patch representative are
+# scored at once (a float32 block of 256 x n_patches), and rows that share one candidate
+# list (the patches any of them may need; tuned on camel_gallop, docs/benchmarks.md).
+_PRUNE_BLOCK = 256
+_PRUNE_TILE = 32
 
 
 def _jobs(n_jobs: int | None, n_x: int, n_y: int) -> int:
@@ -302,3 +320,234 @@ def mutual_nearest_neighbors(
         best[better] = v[better]
         y_to_x[better] = idx[better]
     return x_to_y, y_to_x
+
+
+@dataclass(frozen=True, eq=False)
+class Patches:
+    """A partition of the rows of a point set into compact groups, each with a
+    representative row: the index of :func:`nearest_neighbors_pruned`.
+
+    Build it with :func:`patches_from_positions` or :func:`patches_from_seeds`.  Any
+    partition gives the exact nearest neighbours; compact groups (a surface cut into
+    patches of about ten vertices) let the search skip most of them.
+
+    Attributes
+    ----------
+    order : (n,) int64
+        The rows, patch after patch.
+    starts : (n_patches + 1,) int64
+        Patch ``p`` holds rows ``order[starts[p]:starts[p + 1]]``; none is empty.
+    reps : (n_patches,) int64
+        Position in ``order`` of each patch's representative (one of its own rows).
+    """
+
+    order: np.ndarray
+    starts: np.ndarray
+    reps: np.ndarray
+
+    @property
+    def n_points(self) -> int:
+        return int(self.order.size)
+
+    @property
+    def n_patches(self) -> int:
+        return int(self.reps.size)
+
+
+def patches_from_seeds(positions: np.ndarray, seeds: np.ndarray) -> Patches:
+    """:class:`Patches` of the rows of ``positions``: each row joins its nearest seed.
+
+    Parameters
+    ----------
+    positions : (n, p)
+        Where the rows lie, e.g. a mesh's vertices ``(n_vertices, 3)``: the patches should
+        be compact in the embeddings that will be searched, which surface patches are.
+    seeds : (n_patches,) int
+        Distinct rows, the representatives (e.g. farthest-point samples).
+
+    Returns
+    -------
+    Patches
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    seeds = np.asarray(seeds, dtype=np.int64)
+    n = positions.shape[0]
+    if seeds.ndim != 1 or seeds.size == 0 or np.unique(seeds).size != seeds.size:
+        raise ValueError("patches_from_seeds: seeds must be distinct row indices, at least one")
+    if seeds.min() < 0 or seeds.max() >= n:
+        raise ValueError(
+            f"patches_from_seeds: seeds must lie in [0, {n}), got {seeds.min()}..{seeds.max()}"
+        )
+    label = cKDTree(positions[seeds]).query(positions)[1]
+    label[seeds] = np.arange(seeds.size)  # a seed is its own patch's (ties between seeds)
+    order = np.argsort(label, kind="stable")
+    starts = np.searchsorted(label[order], np.arange(seeds.size + 1))
+    where = np.empty(n, dtype=np.int64)
+    where[order] = np.arange(n)
+    return Patches(order, starts.astype(np.int64), where[seeds])
+
+
+def patches_from_positions(positions: np.ndarray, n_patches: int) -> Patches:
+    """About ``n_patches`` compact :class:`Patches` of the rows of ``positions``, in
+    ``O(n log n)``.
+
+    A grid is sized so that about ``n_patches`` of its cells hold rows; the row nearest the
+    centroid of each such cell is a seed, and every row joins its nearest seed
+    (:func:`patches_from_seeds`).  On 5k-vertex meshes the pruned search is as fast with
+    these patches as with farthest-point seeds, which cost ``O(n n_patches)``
+    (docs/benchmarks.md, "Pruned nearest neighbours").
+
+    Parameters
+    ----------
+    positions : (n, p)
+        Where the rows lie, e.g. a mesh's vertices ``(n_vertices, 3)``.
+    n_patches : wanted number of patches (at least 1; the result is within about 15 %).
+
+    Returns
+    -------
+    Patches
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[0] == 0 or not np.isfinite(pos).all():
+        raise ValueError("patches_from_positions: positions must be a finite (n, p) array, n >= 1")
+    target = max(1, min(int(n_patches), pos.shape[0]))
+    low = pos.min(axis=0)
+    span = float((pos.max(axis=0) - low).max()) or 1.0
+    size = span / np.sqrt(target)  # a surface fills about (span / size)^2 cells
+    for _ in range(6):
+        cells = np.floor((pos - low) / size).astype(np.int64)
+        label = np.unique(cells, axis=0, return_inverse=True)[1].ravel()
+        count = int(label.max()) + 1
+        if abs(count - target) <= 0.15 * target:
+            break
+        size *= np.sqrt(count / target)
+    sizes = np.bincount(label, minlength=count)
+    centroid = np.stack([np.bincount(label, c, minlength=count) for c in pos.T], axis=1)
+    centroid /= sizes[:, None]
+    off = np.einsum("ij,ij->i", pos - centroid[label], pos - centroid[label])
+    by_cell = np.lexsort((off, label))  # each cell's rows, nearest its centroid first
+    first = np.searchsorted(label[by_cell], np.arange(count))
+    return patches_from_seeds(pos, by_cell[first])
+
+
+def nearest_neighbors_pruned(
+    X: np.ndarray,
+    Y: np.ndarray,
+    patches: Patches,
+    *,
+    query_order: np.ndarray | None = None,
+    dtype: type = np.float32,
+    n_jobs: int | None = 1,
+) -> np.ndarray:
+    """:func:`nearest_neighbors` of ``X`` in ``Y``, skipping the patches of ``Y`` that cannot
+    hold the nearest point.
+
+    Every query is first scored against the patches' representatives ``r`` (one float32
+    product).  With ``u`` the distance to the nearest representative, a patch of radius
+    ``rho`` around ``r`` can hold a point nearer than ``u`` only if ``||x - r|| - rho <= u``
+    (triangle inequality); the others are skipped.  The float32 scores are widened by
+    their rounding bound (as in :func:`nearest_neighbors_checked`), so no patch holding the
+    nearest point is skipped, and the candidates are scored in ``dtype``: the result is
+    that of :func:`nearest_neighbors` in the same ``dtype``, except that exact ties may go
+    to another of the tied points.  Queries are taken in tiles of consecutive rows of
+    ``query_order`` (queries near each other in a tile share their candidates: pass the
+    query shape's own :attr:`Patches.order`).
+
+    On spectral embeddings of a 5k-vertex shape at ``d = 100``, patches of about ten
+    vertices leave about 10 % of the distances to compute, and the search takes about 60 %
+    of the full float32 search's time (docs/benchmarks.md).
+
+    Parameters
+    ----------
+    X : (n_x, d) queries.
+    Y : (n_y, d) points searched.
+    patches : :class:`Patches` of the rows of ``Y``.
+    query_order : (n_x,) a permutation of the queries, the order of the tiles (default: as
+        given).
+    dtype : arithmetic of the candidates' scores, np.float32 or np.float64 (exact).
+    n_jobs : threads over blocks of queries (BLAS at one thread each); ``None``: all cores
+        for large problems.
+
+    Returns
+    -------
+    idx : (n_x,) int64
+    """
+    X = np.asarray(X)
+    Y = np.asarray(Y)
+    if X.ndim != 2 or Y.ndim != 2 or X.shape[1] != Y.shape[1]:
+        raise ValueError(f"nearest_neighbors_pruned: shapes {X.shape} and {Y.shape} do not match")
+    n_x, d = X.shape
+    n_y = Y.shape[0]
+    if patches.n_points != n_y:
+        raise ValueError(
+            f"nearest_neighbors_pruned: patches of {patches.n_points} points for {n_y} rows of Y"
+        )
+    dtype = np.dtype(dtype)
+    qorder = np.arange(n_x) if query_order is None else np.asarray(query_order, dtype=np.int64)
+    if qorder.shape != (n_x,):
+        raise ValueError(f"nearest_neighbors_pruned: query_order must have shape ({n_x},)")
+    order, starts, reps = patches.order, patches.starts, patches.reps
+    sizes = np.diff(starts)
+    n_patches = reps.size
+    label = np.repeat(np.arange(n_patches), sizes)  # patch of each point, in patch order
+    rep_rows = order[reps]
+    # Points as rows [-2 y, ||y||^2] (in their own order: no gather of Y), for the
+    # candidates' gathers.
+    points = np.empty((n_y, d + 1), dtype=dtype)
+    np.multiply(Y, -2.0, out=points[:, :d])
+    neg2y = points[:, :d]
+    yy = np.einsum("ij,ij->i", neg2y, neg2y, dtype=np.float64) / 4.0
+    points[:, d] = yy
+    y_max = float(yy.max()) if n_y else 0.0
+    # Radii about the representatives, widened by the float32 rounding of Y (<= 2 u ||y||).
+    rep_of = np.empty(n_y, dtype=np.int64)
+    rep_of[order] = np.repeat(rep_rows, sizes)
+    dev = neg2y - neg2y[rep_of]
+    dev2 = np.einsum("ij,ij->i", dev, dev, dtype=np.float64)[order] / 4.0
+    radius = np.sqrt(np.maximum.reduceat(dev2, starts[:-1]))
+    radius = (radius * (1 + 1e-6) + 1e-6 * np.sqrt(y_max)).astype(np.float32)
+    rep_cols = np.ascontiguousarray(points[rep_rows].T, dtype=np.float32)  # (d + 1, n_patches)
+    idx = np.empty(n_x, dtype=np.int64)
+
+    def block(b0: int) -> None:
+        rows = qorder[b0 : b0 + _PRUNE_BLOCK]
+        n_b = rows.size
+        queries = np.empty((n_b, d + 1), dtype=dtype)
+        queries[:, :d] = X[rows]
+        queries[:, d] = 1.0
+        q32 = queries if dtype == np.float32 else queries.astype(np.float32)
+        xx = np.einsum("ij,ij->i", q32[:, :d], q32[:, :d], dtype=np.float64)
+        # Bound on the float32 error of ||x - r||^2 = ||x||^2 + ||r||^2 - 2 x.r (inputs
+        # rounded to float32 too).
+        err = ((d + 4) * 2.0**-24 * (2.0 * np.sqrt(xx * y_max) + y_max + xx)).astype(np.float32)
+        err = err[:, None]
+        dist2 = q32 @ rep_cols
+        dist2 += xx.astype(np.float32)[:, None]
+        # Nearest representative: an upper bound on the nearest point's distance.
+        reach = np.sqrt(dist2.min(axis=1, keepdims=True) + err)
+        reach = reach + radius
+        reach *= reach
+        reach += err
+        reach *= 1 + 1e-5  # and the rounding of these few operations
+        keep = dist2 <= reach  # sqrt(dist2 - err) - radius <= the upper bound
+        n_tiles = -(-n_b // _PRUNE_TILE)
+        if n_tiles * _PRUNE_TILE > n_b:
+            keep = np.vstack([keep, np.zeros((n_tiles * _PRUNE_TILE - n_b, n_patches), bool)])
+        wanted = keep.reshape(n_tiles, _PRUNE_TILE, n_patches).any(axis=1)
+        for t in range(n_tiles):
+            t0 = t * _PRUNE_TILE
+            cand = order[np.flatnonzero(wanted[t][label])]
+            if cand.size == 0:  # only for NaN queries: score them against everything
+                cand = np.arange(n_y)
+            scores = queries[t0 : t0 + _PRUNE_TILE] @ np.take(points, cand, axis=0).T
+            idx[rows[t0 : t0 + _PRUNE_TILE]] = cand[scores.argmin(axis=1)]
+
+    starts_q = range(0, n_x, _PRUNE_BLOCK)
+    n_jobs = _jobs(n_jobs, n_x, n_y)
+    if n_jobs > 1 and len(starts_q) > 1:
+        with threadpool_limits(1), ThreadPoolExecutor(n_jobs) as pool:
+            list(pool.map(block, starts_q))
+    else:
+        for b0 in starts_q:
+            block(b0)
+    return idx

@@ -133,6 +133,22 @@ def factor_pinv(factor: SampleFactor, k: int) -> np.ndarray:
     return factor.r_inv[:k, :k] @ factor.q[:, :k].T
 
 
+def factor_solve(factor: SampleFactor, k: int, rhs: np.ndarray) -> np.ndarray:
+    """Least-squares coefficients ``Phi[samples, :k]^+ rhs``, ``(k, m)``, for ``rhs``
+    ``(n_samples, m)``: ``R^{-1}[:k, :k] (Q[:, :k]^T rhs)``, without forming the
+    pseudo-inverse (:func:`factor_pinv` ``@ rhs`` up to rounding, at about half the
+    arithmetic when the pseudo-inverse is used once).
+
+    Raises
+    ------
+    MeshError
+        As :func:`factor_pinv`.
+    """
+    if factor.q is None:
+        return pinv_lstsq(factor.rows[:, :k], factor.where) @ rhs
+    return factor.r_inv[:k, :k] @ (factor.q[:, :k].T @ rhs)
+
+
 def sample_pinv(shape: Shape, k: int) -> np.ndarray:
     """Least-squares pseudo-inverse of ``Phi[samples, :k]``, shape ``(k, n_samples)``.
 

@@ -4,11 +4,13 @@ From an initial point-wise map ``T_ij : S_i -> S_j`` the functional map
 ``C_ji = Phi_i^+ Pi_ij Phi_j`` (``(k, k)``, functions of ``S_j`` to ``S_i``) and the map are
 alternately re-estimated while ``k`` grows from ``k_init`` to ``k_final``:
 ``T_ij = NN(rows of Phi_i, rows of Phi_j C_ji^T)`` (Eq. 2), then Eq. (1) at ``k + step``.
-Iterations run on farthest-point samples (the least-squares pseudo-inverses at every ``k``
-from one factorisation of the source's sampled basis,
-:func:`czo.sync.encode.factor_rows`; the searches between samples in float32 with their
+Iterations run on farthest-point samples (Eq. (1) by least squares at every ``k`` from one
+factorisation of the source's sampled basis, :func:`czo.sync.encode.factor_rows` and
+:func:`czo.sync.encode.factor_solve`; the searches between samples in float32 with their
 near-ties checked in float64, :func:`czo.maps.knn.nearest_neighbors_checked`); the dense map
-is recovered once at the end, by a float32 search (:func:`czo.maps.knn.nearest_neighbors`).
+is recovered once at the end, by a float32 search (:func:`czo.maps.knn.nearest_neighbors`,
+or with the shapes' patches :func:`czo.maps.knn.nearest_neighbors_pruned`, the same map in
+about 60 % of the time).
 """
 
 from __future__ import annotations
@@ -21,9 +23,9 @@ from threadpoolctl import threadpool_limits
 
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis
-from czo.maps.convert import check_p2p, fmap_from_p2p, p2p_from_fmap
-from czo.maps.knn import nearest_neighbors_checked
-from czo.sync.encode import factor_pinv, factor_rows
+from czo.maps.convert import check_p2p, p2p_from_fmap
+from czo.maps.knn import Patches, nearest_neighbors_checked
+from czo.sync.encode import factor_rows, factor_solve
 from czo.validation import check_indices
 
 __all__ = ["ZoomOutResult", "zoomout", "dimension_schedule"]
@@ -83,6 +85,8 @@ def zoomout(
     seed: int = 0,
     vertices_i: np.ndarray | None = None,
     vertices_j: np.ndarray | None = None,
+    patches_i: Patches | None = None,
+    patches_j: Patches | None = None,
     n_jobs: int | None = None,
 ) -> ZoomOutResult:
     """Refine ``T_ij : S_i -> S_j`` by ZoomOut.
@@ -99,6 +103,11 @@ def zoomout(
     seed : seed of the farthest point sampling.
     vertices_i, vertices_j : (n, 3) coordinates for Euclidean FPS; without them the samples
         are drawn in the spectral embedding (first 3 nontrivial eigenvectors).
+    patches_i, patches_j : :class:`~czo.maps.knn.Patches` of the shapes' vertices
+        (:func:`czo.geometry.shape.mesh_patches`): with ``patches_j`` the dense map's search
+        skips the patches of ``S_j`` that cannot hold a nearest point, ordered by
+        ``patches_i`` (:func:`czo.maps.convert.p2p_from_fmap`; the same map up to exact
+        ties).
     n_jobs : threads of each nearest-neighbour search (:mod:`czo.parallel`; 1 inside tasks).
 
     Returns
@@ -145,17 +154,25 @@ def zoomout(
     fmap_ji = None
     # Small products: one BLAS thread is faster than two fighting over them.
     with threadpool_limits(1):
-        # The least-squares pseudo-inverse at every k from one factorisation.
+        # Eq. (1) by least squares at every k from one factorisation.
         factor = factor_rows(phi_i[:, :k_final], "zoomout source shape")
         for t, k in enumerate(ks):
-            fmap_ji = fmap_from_p2p(p2p_samples, basis_j.evecs[:, :k], factor_pinv(factor, k))
+            fmap_ji = factor_solve(factor, k, basis_j.evecs[p2p_samples, :k])
             if t + 1 < len(ks):
                 # Eq. (2) on the samples: float64 maps at float32 speed (checked near-ties).
                 points = phi_j_samples[:, :k] @ fmap_ji.T
                 sub = nearest_neighbors_checked(phi_i[:, :k], points, n_jobs=n_jobs)
                 p2p_samples = samples_j[sub]
     # The dense map in float32: twice as fast, metrics unchanged (docs/benchmarks.md).
-    dense = p2p_from_fmap(fmap_ji, basis_j.evecs, basis_i.evecs, n_jobs=n_jobs, dtype=np.float32)
+    dense = p2p_from_fmap(
+        fmap_ji,
+        basis_j.evecs,
+        basis_i.evecs,
+        n_jobs=n_jobs,
+        dtype=np.float32,
+        patches_i=patches_j,
+        patches_j=patches_i,
+    )
     return ZoomOutResult(dense, fmap_ji, time.perf_counter() - t0)
 
 
