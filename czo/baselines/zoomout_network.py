@@ -23,7 +23,7 @@ class _EdgeZoomOut:
     def __init__(self, shapes: Sequence[Shape], maps: dict, k_init: int, k_final: int, step: int):
         self.shapes, self.maps = shapes, maps
         self.k_init, self.k_final, self.step = k_init, k_final, step
-        # Once per shape for all its edges (about 5 ms per 5k-vertex shape).
+        # Once per shape for all its edges (about 6 ms per 5k-vertex shape).
         self.patches = [mesh_patches(s.mesh) for s in shapes]
 
     def __call__(self, edge: tuple[int, int]) -> np.ndarray:

@@ -75,7 +75,7 @@ def mesh_patches(mesh: Mesh) -> Patches:
     """Surface patches of about :data:`PATCH_VERTICES` vertices, the index of a pruned
     search among the mesh's vertices, e.g. rows of its eigenbasis
     (:func:`czo.maps.knn.nearest_neighbors_pruned`; built by
-    :func:`czo.maps.knn.patches_from_positions`, about 3 ms for 5k vertices).
+    :func:`czo.maps.knn.patches_from_positions`, about 6 ms for 5k vertices).
 
     Returns
     -------

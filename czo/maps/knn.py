@@ -416,7 +416,12 @@ def patches_from_positions(positions: np.ndarray, n_patches: int) -> Patches:
     size = span / np.sqrt(target)  # a surface fills about (span / size)^2 cells
     for _ in range(6):
         cells = np.floor((pos - low) / size).astype(np.int64)
-        label = np.unique(cells, axis=0, return_inverse=True)[1].ravel()
+        extent = cells.max(axis=0) + 1
+        if float(np.prod(extent.astype(np.float64))) < 2.0**62:  # one integer per cell
+            key = np.ravel_multi_index(cells.T, extent)
+            label = np.unique(key, return_inverse=True)[1].ravel()
+        else:
+            label = np.unique(cells, axis=0, return_inverse=True)[1].ravel()
         count = int(label.max()) + 1
         if abs(count - target) <= 0.15 * target:
             break
