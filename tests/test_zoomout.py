@@ -43,7 +43,8 @@ def test_patches_prune_the_dense_search_to_the_same_map(pair):
     kw = dict(k_init=10, k_final=60, step=5, n_samples=800, seed=2)
     plain = zoomout(init, b0, b1, **kw)
     p0, p1 = (mesh_patches(m) for m in coll.meshes)
-    assert 0.85 * 300 <= p1.n_patches <= 1.15 * 300  # about ten vertices each
+    n1 = coll.meshes[1].n_vertices
+    assert 0.85 * n1 / 8 <= p1.n_patches <= 1.15 * n1 / 8  # about 8 vertices each
     pruned = zoomout(init, b0, b1, patches_i=p0, patches_j=p1, **kw)
     np.testing.assert_array_equal(pruned.fmap_ji, plain.fmap_ji)
     # Both dense searches in float32: the same map up to near-ties.

@@ -65,10 +65,10 @@ class Shape:
         return self.mesh.n_vertices
 
 
-PATCH_VERTICES = 10
-"""Vertices per patch of :func:`mesh_patches`: on 5k-vertex shapes at ``k = 100`` the
-distances to the representatives and those to the candidate patches cost about the same
-there (docs/benchmarks.md, "Pruned nearest neighbours")."""
+PATCH_VERTICES = 8
+"""Vertices per patch of :func:`mesh_patches`: the fastest pruned search on 5k-vertex shapes
+at ``k = 100`` (7–8; 10 was 10–20 % slower, 5 and 12 slower still: docs/benchmarks.md,
+"Pruned nearest neighbours")."""
 
 
 def mesh_patches(mesh: Mesh) -> Patches:

@@ -329,7 +329,7 @@ class Patches:
 
     Build it with :func:`patches_from_positions` or :func:`patches_from_seeds`.  Any
     partition gives the exact nearest neighbours; compact groups (a surface cut into
-    patches of about ten vertices) let the search skip most of them.
+    patches of about eight vertices) let the search skip most of them.
 
     Attributes
     ----------
@@ -458,9 +458,10 @@ def nearest_neighbors_pruned(
     ``query_order`` (queries near each other in a tile share their candidates: pass the
     query shape's own :attr:`Patches.order`).
 
-    On spectral embeddings of a 5k-vertex shape at ``d = 100``, patches of about ten
-    vertices leave about 10 % of the distances to compute, and the search takes about 60 %
-    of the full float32 search's time (docs/benchmarks.md).
+    On spectral embeddings of 5k-vertex shapes at ``d = 30–100``, with patches of about
+    eight vertices (:func:`czo.geometry.shape.mesh_patches`), the search takes about half
+    the time of the full float32 search, and a quarter to a third of the float64 one
+    (docs/benchmarks.md, "Pruned nearest neighbours").
 
     Parameters
     ----------

@@ -10,7 +10,7 @@ factorisation of the source's sampled basis, :func:`czo.sync.encode.factor_rows`
 near-ties checked in float64, :func:`czo.maps.knn.nearest_neighbors_checked`); the dense map
 is recovered once at the end, by a float32 search (:func:`czo.maps.knn.nearest_neighbors`,
 or with the shapes' patches :func:`czo.maps.knn.nearest_neighbors_pruned`, the same map in
-about 60 % of the time).
+about half the time).
 """
 
 from __future__ import annotations
