@@ -149,20 +149,21 @@ def zoomout(
         samples_j = check_indices(samples_j, n_j, "zoomout samples_j")
     phi_i = basis_i.evecs[samples_i]
     phi_j_samples = basis_j.evecs[samples_j]
-    # T_ij on the samples of S_i, as vertices of S_j: first the given map, then Eq. (2).
-    p2p_samples = p2p_ij[samples_i]
+    # Basis rows of the images of T_ij on the samples of S_i: first those of the given map,
+    # then those of the samples of S_j that Eq. (2) picks (gathered from the small array).
+    images = basis_j.evecs[p2p_ij[samples_i]]
     fmap_ji = None
     # Small products: one BLAS thread is faster than two fighting over them.
     with threadpool_limits(1):
         # Eq. (1) by least squares at every k from one factorisation.
         factor = factor_rows(phi_i[:, :k_final], "zoomout source shape")
         for t, k in enumerate(ks):
-            fmap_ji = factor_solve(factor, k, basis_j.evecs[p2p_samples, :k])
+            fmap_ji = factor_solve(factor, k, images[:, :k])
             if t + 1 < len(ks):
                 # Eq. (2) on the samples: float64 maps at float32 speed (checked near-ties).
                 points = phi_j_samples[:, :k] @ fmap_ji.T
                 sub = nearest_neighbors_checked(phi_i[:, :k], points, n_jobs=n_jobs)
-                p2p_samples = samples_j[sub]
+                images = phi_j_samples[sub]
     # The dense map in float32: twice as fast, metrics unchanged (docs/benchmarks.md).
     dense = p2p_from_fmap(
         fmap_ji,
