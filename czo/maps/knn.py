@@ -484,6 +484,8 @@ def nearest_neighbors_pruned(
         raise ValueError(f"nearest_neighbors_pruned: shapes {X.shape} and {Y.shape} do not match")
     n_x, d = X.shape
     n_y = Y.shape[0]
+    if n_y == 0:
+        raise ValueError("nearest_neighbors_pruned: no points to search")
     if patches.n_points != n_y:
         raise ValueError(
             f"nearest_neighbors_pruned: patches of {patches.n_points} points for {n_y} rows of Y"
@@ -504,7 +506,7 @@ def nearest_neighbors_pruned(
     neg2y = points[:, :d]
     yy = np.einsum("ij,ij->i", neg2y, neg2y, dtype=np.float64) / 4.0
     points[:, d] = yy
-    y_max = float(yy.max()) if n_y else 0.0
+    y_max = float(yy.max())
     # Radii about the representatives, widened by the float32 rounding of Y (<= 2 u ||y||).
     rep_of = np.empty(n_y, dtype=np.int64)
     rep_of[order] = np.repeat(rep_rows, sizes)
@@ -543,7 +545,7 @@ def nearest_neighbors_pruned(
         for t in range(n_tiles):
             t0 = t * _PRUNE_TILE
             cand = order[np.flatnonzero(wanted[t][label])]
-            if cand.size == 0:  # only for NaN queries: score them against everything
+            if cand.size == 0:  # only with NaN in the data: score against everything
                 cand = np.arange(n_y)
             scores = queries[t0 : t0 + _PRUNE_TILE] @ np.take(points, cand, axis=0).T
             idx[rows[t0 : t0 + _PRUNE_TILE]] = cand[scores.argmin(axis=1)]
