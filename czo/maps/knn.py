@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
 __all__ = [
+    "PRUNE_MIN_POINTS",
     "Patches",
     "patches_from_positions",
     "patches_from_seeds",
@@ -50,6 +51,13 @@ _PARALLEL_MIN = 2_000_000
 # list (the patches any of them may need; tuned on camel_gallop, docs/benchmarks.md).
 _PRUNE_BLOCK = 256
 _PRUNE_TILE = 32
+
+PRUNE_MIN_POINTS = 2500
+"""Least number of points searched for which the callers use
+:func:`nearest_neighbors_pruned`: on generated 1k–5k-vertex shapes at ``d = 90`` (float32,
+one direction) it took 2.0× the full search's time at 1063 points, 0.94× at 2125, 0.52× at
+3188; two pruned searches against one score matrix both ways 1.7×, 1.65×, 0.82×
+(docs/benchmarks.md, "Pruned nearest neighbours")."""
 
 
 def _jobs(n_jobs: int | None, n_x: int, n_y: int) -> int:

@@ -43,7 +43,12 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from czo.geometry.shape import Shape, mesh_patches
-from czo.maps.knn import Patches, mutual_nearest_neighbors, nearest_neighbors_pruned
+from czo.maps.knn import (
+    PRUNE_MIN_POINTS,
+    Patches,
+    mutual_nearest_neighbors,
+    nearest_neighbors_pruned,
+)
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.memory import keep_freed_memory
 from czo.parallel import Runner, run_tasks, runner_for
@@ -339,10 +344,15 @@ class ConsistentZoomOut:
             # a network where they dominate: the hybrid, the smaller worst case, runs alone.
             truncations = _SELECT_BETWEEN if small else ("hybrid",)
         runs = [_Run(t) for t in truncations]
-        # Surface patches prune the searches on every vertex (each shape's, where it is).
-        patches = (
-            [run.submit(mesh_patches, s.mesh) for s in shapes] if first_dense < len(ks) else []
-        )
+        # Surface patches prune the searches on every vertex of large shapes (each shape's
+        # computed where it is; None where the full search is faster).
+        dense_steps = first_dense < len(ks)
+        patches = [
+            run.submit(mesh_patches, s.mesh)
+            if dense_steps and s.n_vertices >= PRUNE_MIN_POINTS
+            else None
+            for s in shapes
+        ]
         # Both runs of "select" compare before the searches on every vertex, their main cost.
         compare_at = min(max(first_dense - 1, 0), len(ks) - 1)
         selection: dict[str, float] = {}
@@ -496,11 +506,13 @@ class ConsistentZoomOut:
             emb = [run.submit(full, d, Y) for d, Y in zip(data, r.Ys, strict=True)]
             r.nn = {
                 (i, j): run.submit(_pair_maps_pruned, emb[i], emb[j], patches[i], patches[j])
+                if patches[i] is not None and patches[j] is not None
+                else run.submit(_pair_maps, emb[i], emb[j], np.float32)
                 for i, j in pairs
             }
         else:
             emb = [run.submit(embed_samples, f, Y) for f, Y in zip(factors, r.Ys, strict=True)]
-            r.nn = {(i, j): run.submit(_pair_maps, emb[i], emb[j]) for i, j in pairs}
+            r.nn = {(i, j): run.submit(_pair_maps, emb[i], emb[j], np.float64) for i, j in pairs}
         # Wait, so that the stage is timed; the maps stay where they were computed.
         run.wait(list(r.nn.values()))
         r.watch.lap("p2p")
@@ -590,21 +602,22 @@ def _sample_bijectivity(
     return float(there + back) / 2
 
 
-def _pair_maps(emb_a: np.ndarray, emb_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (5) both ways between the samples' embeddings of a pair, in float64 from one
-    score matrix (:func:`mutual_nearest_neighbors`; float32 there moved camel_gallop's
-    bijectivity and 3-cycle error by 0.5e-3: docs/benchmarks.md)."""
-    return mutual_nearest_neighbors(emb_a, emb_b, dtype=np.float64)
+def _pair_maps(emb_a: np.ndarray, emb_b: np.ndarray, dtype: type) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (5) both ways between the embeddings of a pair from one score matrix
+    (:func:`mutual_nearest_neighbors`) with scores in ``dtype``: float32 on every vertex
+    (twice as fast; maps and metrics unchanged within 0.005e-3 on camel_gallop and TOSCA_r
+    horse), float64 on the samples (float32 there moved camel_gallop's bijectivity and
+    3-cycle error by 0.5e-3): docs/benchmarks.md."""
+    return mutual_nearest_neighbors(emb_a, emb_b, dtype=dtype)
 
 
 def _pair_maps_pruned(
     emb_a: np.ndarray, emb_b: np.ndarray, patches_a: Patches, patches_b: Patches
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (5) both ways between the embeddings on every vertex of a pair, in float32 (twice
-    as fast; maps and metrics unchanged within 0.005e-3 on camel_gallop and TOSCA_r horse),
-    each direction a search pruned by the other shape's surface patches
-    (:func:`nearest_neighbors_pruned`: the two took 75 ms against one score matrix's 99 ms
-    for camel_gallop's 5k-vertex embeddings: docs/benchmarks.md)."""
+    """:func:`_pair_maps` on every vertex in float32, each direction a search pruned by the
+    other shape's surface patches (:func:`nearest_neighbors_pruned`; for camel_gallop's
+    5k-vertex embeddings the two took 75 ms against one score matrix's 99 ms:
+    docs/benchmarks.md)."""
     return (
         nearest_neighbors_pruned(emb_a, emb_b, patches_b, query_order=patches_a.order),
         nearest_neighbors_pruned(emb_b, emb_a, patches_a, query_order=patches_b.order),
