@@ -3,8 +3,10 @@ import pytest
 from scipy.spatial.distance import cdist
 
 from czo.geometry.sampling import farthest_point_sampling
+from czo.geometry.shape import mesh_patches
 from czo.geometry.spectral import compute_basis
 from czo.maps.knn import (
+    PRUNE_MIN_POINTS,
     Patches,
     mutual_nearest_neighbors,
     nearest_neighbors,
@@ -244,6 +246,10 @@ def test_patches_from_positions_are_compact_and_about_as_many_as_asked():
         label = np.repeat(np.arange(p.n_patches), np.diff(p.starts))
         rep = mesh.vertices[p.order[p.reps]][label]
         assert np.linalg.norm(mesh.vertices[p.order] - rep, axis=1).max() < 2.0 * cell
+    # A shape's patches: about 8 vertices each, none below PRUNE_MIN_POINTS vertices.
+    big = mesh_patches(sphere_mesh(4000))
+    assert 0.85 * 500 <= big.n_patches <= 1.15 * 500
+    assert mesh_patches(sphere_mesh(PRUNE_MIN_POINTS - 1)) is None
     # Degenerate inputs: one row, identical rows, more patches than rows.
     assert patches_from_positions(np.zeros((1, 3)), 10).n_patches == 1
     assert patches_from_positions(np.ones((50, 3)), 10).n_patches == 1

@@ -14,7 +14,7 @@ from czo.geometry.mesh import Mesh, as_mesh, unit_area
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis, basis_in_cache, compute_basis
 from czo.io.meshes import load_mesh
-from czo.maps.knn import Patches, patches_from_positions
+from czo.maps.knn import PRUNE_MIN_POINTS, Patches, patches_from_positions
 from czo.parallel import iter_in_processes, iter_tasks, process_count
 from czo.validation import check_indices
 
@@ -71,7 +71,7 @@ at ``k = 100`` (7–8; 10 was 10–20 % slower, 5 and 12 slower still: docs/benc
 "Pruned nearest neighbours")."""
 
 
-def mesh_patches(mesh: Mesh) -> Patches:
+def mesh_patches(mesh: Mesh) -> Patches | None:
     """Surface patches of about :data:`PATCH_VERTICES` vertices, the index of a pruned
     search among the mesh's vertices, e.g. rows of its eigenbasis
     (:func:`czo.maps.knn.nearest_neighbors_pruned`; built by
@@ -79,9 +79,12 @@ def mesh_patches(mesh: Mesh) -> Patches:
 
     Returns
     -------
-    Patches
-        Of the ``n_vertices`` rows.
+    Patches or None
+        Of the ``n_vertices`` rows; ``None`` below :data:`czo.maps.knn.PRUNE_MIN_POINTS`
+        vertices, where the full search is faster (the callers then search in full).
     """
+    if mesh.n_vertices < PRUNE_MIN_POINTS:
+        return None
     return patches_from_positions(mesh.vertices, mesh.n_vertices // PATCH_VERTICES)
 
 

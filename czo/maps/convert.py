@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from czo.errors import MapError, MeshError
-from czo.maps.knn import PRUNE_MIN_POINTS, Patches, nearest_neighbors, nearest_neighbors_pruned
+from czo.maps.knn import Patches, nearest_neighbors, nearest_neighbors_pruned
 from czo.validation import check_indices
 
 __all__ = [
@@ -149,8 +149,7 @@ def p2p_from_fmap(
     patches_i : :class:`~czo.maps.knn.Patches` of the vertices of ``S_i`` (the points
         searched, e.g. :func:`czo.geometry.shape.mesh_patches`): the search skips the
         patches that cannot hold a nearest point (:func:`czo.maps.knn.nearest_neighbors_pruned`;
-        the same map, up to exact ties), for at least
-        :data:`~czo.maps.knn.PRUNE_MIN_POINTS` vertices (below, the full search is faster).
+        the same map, up to exact ties); ``None``: the full search.
     patches_j : patches of ``S_j`` (the queries), which order the pruned search's tiles.
 
     Returns
@@ -160,7 +159,7 @@ def p2p_from_fmap(
     """
     k_j, k_i = fmap_ij.shape
     queries, points = evecs_j[:, :k_j], evecs_i[:, :k_i] @ fmap_ij.T
-    if patches_i is None or patches_i.n_points < PRUNE_MIN_POINTS:
+    if patches_i is None:
         return nearest_neighbors(queries, points, n_jobs=n_jobs, dtype=dtype)
     return nearest_neighbors_pruned(
         queries,

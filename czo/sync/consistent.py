@@ -345,7 +345,7 @@ class ConsistentZoomOut:
             truncations = _SELECT_BETWEEN if small else ("hybrid",)
         runs = [_Run(t) for t in truncations]
         # Surface patches prune the searches on every vertex of large shapes (each shape's
-        # computed where it is; None where the full search is faster).
+        # computed where it is; None where the full search is faster: mesh_patches).
         dense_steps = first_dense < len(ks)
         patches = [
             run.submit(mesh_patches, s.mesh)
