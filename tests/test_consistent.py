@@ -493,12 +493,12 @@ def test_output_maps_in_float32_match_the_exact_float64_search(collection, refin
 
 def test_searches_on_every_vertex_of_large_shapes_are_pruned_to_the_same_maps(monkeypatch):
     # Shapes above PRUNE_MIN_POINTS: the searches on every vertex (dense_last and the final
-    # iterations) run pruned by the shapes' patches; forcing one score matrix both ways
-    # (the small-shape path) gives the same refinement up to float32 near-ties.
+    # iterations) run pruned by the shapes' patches; without patches (the small-shape path,
+    # one score matrix both ways) the refinement is the same up to float32 near-ties.
     import czo.maps.knn as knn
     import czo.sync.consistent as consistent
 
-    coll = make_collection(4, 2800, seed=4)
+    coll = make_collection(4, 3600, seed=4)
     assert min(m.n_vertices for m in coll.meshes) >= knn.PRUNE_MIN_POINTS
     shapes = prepare_shapes(coll.meshes, 30, n_samples=400, cache=False)
     maps, _ = sparse_noisy_network(coll, bad_fraction=0.0)
@@ -513,8 +513,10 @@ def test_searches_on_every_vertex_of_large_shapes_are_pruned_to_the_same_maps(mo
     )
     pruned = czo.fit(shapes, net)
     assert len(calls) == 2 * 2 * len({tuple(sorted(e)) for e in maps})  # 2 dense steps, 2 ways
-    monkeypatch.setattr(consistent, "PRUNE_MIN_POINTS", 10**9)
+    monkeypatch.setattr(consistent, "mesh_patches", lambda mesh: None)
+    calls.clear()
     full = czo.fit(shapes, net)
+    assert not calls
     for e in maps:
         assert (pruned.p2p(*e) == full.p2p(*e)).mean() > 0.999
     err = np.mean([mean_error(coll, *e, pruned.p2p(*e)) for e in maps])

@@ -220,6 +220,24 @@ def test_pruned_search_keeps_a_far_patch_whose_edge_holds_the_nearest_point():
         np.testing.assert_array_equal(got, [1, 0, 1])
 
 
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_pruned_search_is_exact_in_few_dimensions_far_from_the_origin(d):
+    # Far from the origin the scores ||y||^2 - 2 x.y lose digits (in the full search too):
+    # the pruned search's pick must be within that rounding of the true minimum, which
+    # it would not be if a patch holding the nearest point were skipped.
+    rng = np.random.default_rng(d)
+    for offset in (0.0, 1e3, 1e6):
+        Y = rng.standard_normal((3000, d)) + offset
+        X = rng.standard_normal((700, d)) + offset
+        patches = patches_from_positions(Y, 300)
+        best2 = cdist(X, Y, "sqeuclidean").min(axis=1)
+        scale = (np.abs(np.vstack([X, Y])).max() * np.sqrt(d)) ** 2
+        for dtype, u in ((np.float64, 2.0**-52), (np.float32, 2.0**-24)):
+            got = nearest_neighbors_pruned(X, Y, patches, dtype=dtype)
+            found2 = np.einsum("ij,ij->i", X - Y[got], X - Y[got])
+            assert (found2 - best2 <= 4 * (d + 4) * u * scale).all()
+
+
 def test_patches_from_seeds_partitions_the_rows():
     rng = np.random.default_rng(2)
     pts = rng.standard_normal((500, 3))
@@ -266,6 +284,20 @@ def test_pruned_search_refuses_what_does_not_fit(sphere_embeddings):
         nearest_neighbors_pruned(X, Y[:-1], patches)
     with pytest.raises(ValueError, match="query_order"):
         nearest_neighbors_pruned(X, Y, patches, query_order=np.arange(5))
+    twice = np.arange(X.shape[0])
+    twice[5] = 4
+    with pytest.raises(ValueError, match="permutation"):
+        nearest_neighbors_pruned(X, Y, patches, query_order=twice)
+    for bad_x, bad_y in ((X.copy(), Y), (X, Y.copy())):
+        (bad_x if bad_x is not X else bad_y)[7, 3] = np.nan
+        with pytest.raises(ValueError, match="finite"):
+            nearest_neighbors_pruned(bad_x, bad_y, patches)
+    with pytest.raises(ValueError, match="permutation"):
+        Patches(np.array([0, 0, 2]), np.array([0, 3]), np.array([0]))
+    with pytest.raises(ValueError, match="starts"):
+        Patches(np.arange(3), np.array([0, 0, 3]), np.array([0, 1]))
+    with pytest.raises(ValueError, match="own patch"):
+        Patches(np.arange(3), np.array([0, 1, 3]), np.array([0, 0]))
     pts = np.zeros((10, 3))
     for bad in ([], [1, 1], [3, 10], [-1]):
         with pytest.raises(ValueError, match="seeds"):

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from czo.datasets.synthetic import make_pair
-from czo.geometry.shape import mesh_patches
 from czo.geometry.spectral import compute_basis
+from czo.maps.knn import patches_from_positions
 from czo.sync.zoomout import dimension_schedule, zoomout
 from tests.conftest import mean_error
 
@@ -37,16 +37,22 @@ def test_recovers_the_map_between_two_triangulations_of_one_surface(pair):
     assert res.fmap_ji.shape == (60, 60)
 
 
-def test_patches_prune_the_dense_search_to_the_same_map(pair):
+def test_patches_prune_the_dense_search_to_the_same_map(pair, monkeypatch):
+    import czo.maps.convert as convert
+
     coll, (b0, b1) = pair
     init = coll.noisy_map(0, 1, 0.08, np.random.default_rng(0))
     kw = dict(k_init=10, k_final=60, step=5, n_samples=800, seed=2)
     plain = zoomout(init, b0, b1, **kw)
-    p0, p1 = (mesh_patches(m) for m in coll.meshes)
-    n1 = coll.meshes[1].n_vertices
-    assert 0.85 * n1 / 8 <= p1.n_patches <= 1.15 * n1 / 8  # about 8 vertices each
+    # Patches of about 8 vertices (mesh_patches gives none below PRUNE_MIN_POINTS).
+    p0, p1 = (patches_from_positions(m.vertices, m.n_vertices // 8) for m in coll.meshes)
+    calls = []
+    real = convert.nearest_neighbors_pruned
+    monkeypatch.setattr(
+        convert, "nearest_neighbors_pruned", lambda *a, **k: calls.append(a[2]) or real(*a, **k)
+    )
     pruned = zoomout(init, b0, b1, patches_i=p0, patches_j=p1, **kw)
-    np.testing.assert_array_equal(pruned.fmap_ji, plain.fmap_ji)
+    assert calls == [p1]  # the dense map's search, among the vertices of S_1
     # Both dense searches in float32: the same map up to near-ties.
     assert (pruned.p2p_ij == plain.p2p_ij).mean() > 0.999
 

@@ -148,8 +148,8 @@ def p2p_from_fmap(
         fast; near-ties may go the other way).
     patches_i : :class:`~czo.maps.knn.Patches` of the vertices of ``S_i`` (the points
         searched, e.g. :func:`czo.geometry.shape.mesh_patches`): the search skips the
-        patches that cannot hold a nearest point (:func:`czo.maps.knn.nearest_neighbors_pruned`;
-        the same map, up to exact ties); ``None``: the full search.
+        patches that cannot hold a nearest point (:func:`czo.maps.knn.nearest_neighbors_pruned`:
+        the same map in float64, up to near-ties in float32); ``None``: the full search.
     patches_j : patches of ``S_j`` (the queries), which order the pruned search's tiles.
 
     Returns

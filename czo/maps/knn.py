@@ -52,12 +52,12 @@ _PARALLEL_MIN = 2_000_000
 _PRUNE_BLOCK = 256
 _PRUNE_TILE = 32
 
-PRUNE_MIN_POINTS = 2500
-"""Least number of points searched for which the callers use
-:func:`nearest_neighbors_pruned`: on generated 1k–5k-vertex shapes at ``d = 90`` (float32,
-one direction) it took 2.0× the full search's time at 1063 points, 0.94× at 2125, 0.52× at
-3188; two pruned searches against one score matrix both ways 1.7×, 1.65×, 0.82×
-(docs/benchmarks.md, "Pruned nearest neighbours")."""
+PRUNE_MIN_POINTS = 3000
+"""Least number of vertices for which :func:`czo.geometry.shape.mesh_patches` gives
+patches, so that the callers search those shapes pruned: on generated 1k–5k-vertex shapes at
+``d = 90`` (float32, one direction) the pruned search took 2.0× the full search's time at
+1063 points, 0.94× at 2125, 0.52× at 3188; two pruned searches against one score matrix
+both ways 1.7×, 1.65×, 0.82× (docs/benchmarks.md, "Pruned nearest neighbours")."""
 
 
 def _jobs(n_jobs: int | None, n_x: int, n_y: int) -> int:
@@ -330,6 +330,14 @@ def mutual_nearest_neighbors(
     return x_to_y, y_to_x
 
 
+def _is_permutation(idx: np.ndarray) -> bool:
+    """Whether ``idx`` holds each of ``0 .. len(idx) - 1`` once."""
+    n = idx.size
+    if n and (idx.min() < 0 or idx.max() >= n):
+        return False
+    return bool((np.bincount(idx, minlength=n) == 1).all())
+
+
 @dataclass(frozen=True, eq=False)
 class Patches:
     """A partition of the rows of a point set into compact groups, each with a
@@ -352,6 +360,27 @@ class Patches:
     order: np.ndarray
     starts: np.ndarray
     reps: np.ndarray
+
+    def __post_init__(self) -> None:
+        order = np.asarray(self.order, dtype=np.int64)
+        starts = np.asarray(self.starts, dtype=np.int64)
+        reps = np.asarray(self.reps, dtype=np.int64)
+        n = order.size
+        if order.ndim != 1 or not _is_permutation(order):
+            raise ValueError("Patches: order must be a permutation of the rows")
+        if (
+            starts.ndim != 1
+            or starts.size != reps.size + 1
+            or starts[0] != 0
+            or starts[-1] != n
+            or (np.diff(starts) <= 0).any()
+        ):
+            raise ValueError("Patches: starts must rise from 0 to n, one more than the reps")
+        if reps.ndim != 1 or ((reps < starts[:-1]) | (reps >= starts[1:])).any():
+            raise ValueError("Patches: each representative must lie in its own patch")
+        object.__setattr__(self, "order", order)
+        object.__setattr__(self, "starts", starts)
+        object.__setattr__(self, "reps", reps)
 
     @property
     def n_points(self) -> int:
@@ -460,11 +489,12 @@ def nearest_neighbors_pruned(
     ``rho`` around ``r`` can hold a point nearer than ``u`` only if ``||x - r|| - rho <= u``
     (triangle inequality); the others are skipped.  The float32 scores are widened by
     their rounding bound (as in :func:`nearest_neighbors_checked`), so no patch holding the
-    nearest point is skipped, and the candidates are scored in ``dtype``: the result is
-    that of :func:`nearest_neighbors` in the same ``dtype``, except that exact ties may go
-    to another of the tied points.  Queries are taken in tiles of consecutive rows of
-    ``query_order`` (queries near each other in a tile share their candidates: pass the
-    query shape's own :attr:`Patches.order`).
+    nearest point is skipped, and the candidates are scored in ``dtype``.  In float64 the
+    result is :func:`nearest_neighbors`' up to rounding of exact ties; in float32 the
+    candidates' products are blocked differently from the full float32 search's, so
+    near-ties may go the other way (1–23 of 30000 images on camel_gallop).  Queries are
+    taken in tiles of consecutive rows of ``query_order`` (queries near each other in a tile
+    share their candidates: pass the query shape's own :attr:`Patches.order`).
 
     On spectral embeddings of 5k-vertex shapes at ``d = 30–100``, with patches of about
     eight vertices (:func:`czo.geometry.shape.mesh_patches`), the search takes about half
@@ -478,13 +508,20 @@ def nearest_neighbors_pruned(
     patches : :class:`Patches` of the rows of ``Y``.
     query_order : (n_x,) a permutation of the queries, the order of the tiles (default: as
         given).
-    dtype : arithmetic of the candidates' scores, np.float32 or np.float64 (exact).
+    dtype : arithmetic of the candidates' scores, np.float32 (default, as the dense maps use)
+        or np.float64 (exact).
     n_jobs : threads over blocks of queries (BLAS at one thread each); ``None``: all cores
         for large problems.
 
     Returns
     -------
     idx : (n_x,) int64
+
+    Raises
+    ------
+    ValueError
+        Shapes that do not match, patches of another point count, a ``query_order`` that
+        is no permutation, or NaN / inf in ``X`` or ``Y``.
     """
     X = np.asarray(X)
     Y = np.asarray(Y)
@@ -500,8 +537,13 @@ def nearest_neighbors_pruned(
         )
     dtype = np.dtype(dtype)
     qorder = np.arange(n_x) if query_order is None else np.asarray(query_order, dtype=np.int64)
-    if qorder.shape != (n_x,):
-        raise ValueError(f"nearest_neighbors_pruned: query_order must have shape ({n_x},)")
+    if qorder.shape != (n_x,) or not _is_permutation(qorder):
+        raise ValueError(
+            f"nearest_neighbors_pruned: query_order must be a permutation of the {n_x} queries"
+        )
+    # NaN or inf would void the bounds (the full search returns garbage for them too).
+    if not (np.isfinite(X).all() and np.isfinite(Y).all()):
+        raise ValueError("nearest_neighbors_pruned: queries and points must be finite")
     order, starts, reps = patches.order, patches.starts, patches.reps
     sizes = np.diff(starts)
     n_patches = reps.size
@@ -553,8 +595,6 @@ def nearest_neighbors_pruned(
         for t in range(n_tiles):
             t0 = t * _PRUNE_TILE
             cand = order[np.flatnonzero(wanted[t][label])]
-            if cand.size == 0:  # only with NaN in the data: score against everything
-                cand = np.arange(n_y)
             scores = queries[t0 : t0 + _PRUNE_TILE] @ np.take(points, cand, axis=0).T
             idx[rows[t0 : t0 + _PRUNE_TILE]] = cand[scores.argmin(axis=1)]
 

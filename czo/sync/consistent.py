@@ -43,12 +43,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from czo.geometry.shape import Shape, mesh_patches
-from czo.maps.knn import (
-    PRUNE_MIN_POINTS,
-    Patches,
-    mutual_nearest_neighbors,
-    nearest_neighbors_pruned,
-)
+from czo.maps.knn import Patches, mutual_nearest_neighbors, nearest_neighbors_pruned
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.memory import keep_freed_memory
 from czo.parallel import Runner, run_tasks, runner_for
@@ -344,15 +339,10 @@ class ConsistentZoomOut:
             # a network where they dominate: the hybrid, the smaller worst case, runs alone.
             truncations = _SELECT_BETWEEN if small else ("hybrid",)
         runs = [_Run(t) for t in truncations]
-        # Surface patches prune the searches on every vertex of large shapes (each shape's
-        # computed where it is; None where the full search is faster: mesh_patches).
+        # Surface patches prune the searches on every vertex (by the runner, once per shape;
+        # None for shapes where the full search is faster: mesh_patches).
         dense_steps = first_dense < len(ks)
-        patches = [
-            run.submit(mesh_patches, s.mesh)
-            if dense_steps and s.n_vertices >= PRUNE_MIN_POINTS
-            else None
-            for s in shapes
-        ]
+        patches = [run.submit(mesh_patches, s.mesh) if dense_steps else None for s in shapes]
         # Both runs of "select" compare before the searches on every vertex, their main cost.
         compare_at = min(max(first_dense - 1, 0), len(ks) - 1)
         selection: dict[str, float] = {}
@@ -505,9 +495,7 @@ class ConsistentZoomOut:
             full = partial(embed, dense=True)
             emb = [run.submit(full, d, Y) for d, Y in zip(data, r.Ys, strict=True)]
             r.nn = {
-                (i, j): run.submit(_pair_maps_pruned, emb[i], emb[j], patches[i], patches[j])
-                if patches[i] is not None and patches[j] is not None
-                else run.submit(_pair_maps, emb[i], emb[j], np.float32)
+                (i, j): run.submit(_pair_maps_dense, emb[i], emb[j], patches[i], patches[j])
                 for i, j in pairs
             }
         else:
@@ -611,16 +599,22 @@ def _pair_maps(emb_a: np.ndarray, emb_b: np.ndarray, dtype: type) -> tuple[np.nd
     return mutual_nearest_neighbors(emb_a, emb_b, dtype=dtype)
 
 
-def _pair_maps_pruned(
-    emb_a: np.ndarray, emb_b: np.ndarray, patches_a: Patches, patches_b: Patches
+def _pair_maps_dense(
+    emb_a: np.ndarray, emb_b: np.ndarray, patches_a: Patches | None, patches_b: Patches | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_pair_maps` on every vertex in float32, each direction a search pruned by the
-    other shape's surface patches (:func:`nearest_neighbors_pruned`; for camel_gallop's
-    5k-vertex embeddings the two took 75 ms against one score matrix's 99 ms:
-    docs/benchmarks.md)."""
+    """:func:`_pair_maps` on every vertex in float32; between two shapes with surface
+    patches (:func:`mesh_patches`) each direction is a search pruned by the other shape's
+    (:func:`nearest_neighbors_pruned`; for camel_gallop's 5k-vertex embeddings the two took
+    75 ms against one score matrix's 99 ms: docs/benchmarks.md)."""
+    if patches_a is None or patches_b is None:
+        return _pair_maps(emb_a, emb_b, np.float32)
     return (
-        nearest_neighbors_pruned(emb_a, emb_b, patches_b, query_order=patches_a.order),
-        nearest_neighbors_pruned(emb_b, emb_a, patches_a, query_order=patches_b.order),
+        nearest_neighbors_pruned(
+            emb_a, emb_b, patches_b, query_order=patches_a.order, dtype=np.float32
+        ),
+        nearest_neighbors_pruned(
+            emb_b, emb_a, patches_a, query_order=patches_b.order, dtype=np.float32
+        ),
     )
 
 

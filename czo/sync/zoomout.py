@@ -106,8 +106,8 @@ def zoomout(
     patches_i, patches_j : :class:`~czo.maps.knn.Patches` of the shapes' vertices
         (:func:`czo.geometry.shape.mesh_patches`): with ``patches_j`` the dense map's search
         skips the patches of ``S_j`` that cannot hold a nearest point, ordered by
-        ``patches_i`` (:func:`czo.maps.convert.p2p_from_fmap`; the same map up to exact
-        ties).
+        ``patches_i`` (:func:`czo.maps.convert.p2p_from_fmap`; the same map up to float32
+        near-ties).
     n_jobs : threads of each nearest-neighbour search (:mod:`czo.parallel`; 1 inside tasks).
 
     Returns
@@ -148,10 +148,10 @@ def zoomout(
     else:
         samples_j = check_indices(samples_j, n_j, "zoomout samples_j")
     phi_i = basis_i.evecs[samples_i]
-    phi_j_samples = basis_j.evecs[samples_j]
+    phi_j_samples = basis_j.evecs[samples_j, :k_final]
     # Basis rows of the images of T_ij on the samples of S_i: first those of the given map,
     # then those of the samples of S_j that Eq. (2) picks (gathered from the small array).
-    images = basis_j.evecs[p2p_ij[samples_i]]
+    images = basis_j.evecs[p2p_ij[samples_i], :k_final]
     fmap_ji = None
     # Small products: one BLAS thread is faster than two fighting over them.
     with threadpool_limits(1):
