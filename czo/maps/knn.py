@@ -27,6 +27,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
+from czo.validation import check_indices
+
 __all__ = [
     "PRUNE_MIN_POINTS",
     "Patches",
@@ -330,12 +332,14 @@ def mutual_nearest_neighbors(
     return x_to_y, y_to_x
 
 
-def _is_permutation(idx: np.ndarray) -> bool:
-    """Whether ``idx`` holds each of ``0 .. len(idx) - 1`` once."""
-    n = idx.size
-    if n and (idx.min() < 0 or idx.max() >= n):
-        return False
-    return bool((np.bincount(idx, minlength=n) == 1).all())
+def _permutation(idx: np.ndarray, where: str, n: int | None = None) -> np.ndarray:
+    """``idx`` as int64 if it holds each of ``0 .. n - 1`` once (``n`` default its length):
+    :func:`czo.validation.check_indices`, then no value twice."""
+    n = len(idx) if n is None else n
+    idx = check_indices(idx, n, where, length=n)
+    if not (np.bincount(idx, minlength=n) == 1).all():
+        raise ValueError(f"{where}: must be a permutation of 0..{n - 1} (a value repeats)")
+    return idx
 
 
 @dataclass(frozen=True, eq=False)
@@ -362,21 +366,18 @@ class Patches:
     reps: np.ndarray
 
     def __post_init__(self) -> None:
-        order = np.asarray(self.order, dtype=np.int64)
-        starts = np.asarray(self.starts, dtype=np.int64)
-        reps = np.asarray(self.reps, dtype=np.int64)
+        order = _permutation(self.order, "Patches: order")
+        starts = check_indices(self.starts, None, "Patches: starts")
+        reps = check_indices(self.reps, None, "Patches: reps")
         n = order.size
-        if order.ndim != 1 or not _is_permutation(order):
-            raise ValueError("Patches: order must be a permutation of the rows")
         if (
-            starts.ndim != 1
-            or starts.size != reps.size + 1
+            starts.size != reps.size + 1
             or starts[0] != 0
             or starts[-1] != n
             or (np.diff(starts) <= 0).any()
         ):
             raise ValueError("Patches: starts must rise from 0 to n, one more than the reps")
-        if reps.ndim != 1 or ((reps < starts[:-1]) | (reps >= starts[1:])).any():
+        if ((reps < starts[:-1]) | (reps >= starts[1:])).any():
             raise ValueError("Patches: each representative must lie in its own patch")
         object.__setattr__(self, "order", order)
         object.__setattr__(self, "starts", starts)
@@ -407,14 +408,10 @@ def patches_from_seeds(positions: np.ndarray, seeds: np.ndarray) -> Patches:
     Patches
     """
     positions = np.asarray(positions, dtype=np.float64)
-    seeds = np.asarray(seeds, dtype=np.int64)
     n = positions.shape[0]
-    if seeds.ndim != 1 or seeds.size == 0 or np.unique(seeds).size != seeds.size:
+    seeds = check_indices(seeds, n, "patches_from_seeds: seeds")
+    if seeds.size == 0 or np.unique(seeds).size != seeds.size:
         raise ValueError("patches_from_seeds: seeds must be distinct row indices, at least one")
-    if seeds.min() < 0 or seeds.max() >= n:
-        raise ValueError(
-            f"patches_from_seeds: seeds must lie in [0, {n}), got {seeds.min()}..{seeds.max()}"
-        )
     label = cKDTree(positions[seeds]).query(positions)[1]
     label[seeds] = np.arange(seeds.size)  # a seed is its own patch's (ties between seeds)
     order = np.argsort(label, kind="stable")
@@ -536,11 +533,10 @@ def nearest_neighbors_pruned(
             f"nearest_neighbors_pruned: patches of {patches.n_points} points for {n_y} rows of Y"
         )
     dtype = np.dtype(dtype)
-    qorder = np.arange(n_x) if query_order is None else np.asarray(query_order, dtype=np.int64)
-    if qorder.shape != (n_x,) or not _is_permutation(qorder):
-        raise ValueError(
-            f"nearest_neighbors_pruned: query_order must be a permutation of the {n_x} queries"
-        )
+    if query_order is None:
+        qorder = np.arange(n_x)
+    else:
+        qorder = _permutation(query_order, "nearest_neighbors_pruned: query_order", n_x)
     # NaN or inf would void the bounds (the full search returns garbage for them too).
     if not (np.isfinite(X).all() and np.isfinite(Y).all()):
         raise ValueError("nearest_neighbors_pruned: queries and points must be finite")
