@@ -80,9 +80,18 @@ def _least_squares_fmap(fi, fj, w_lap, w_orient, w_comm, sign=1.0):
     return sol.reshape(k, k)
 
 
-@pytest.mark.parametrize("solver", ["cg", "cholesky"])
+@pytest.mark.parametrize(
+    ("solver", "cg_rtol", "rtol"),
+    # CG to the default stop (a relative residual of 1e-7), and far below it, which checks
+    # its operator and preconditioner exactly.
+    [("cg", None, 1e-5), ("cg", 1e-13, 1e-7), ("cholesky", None, 1e-7)],
+)
 @pytest.mark.parametrize("antisymmetric", [True, False])
-def test_fmap_solvers_match_explicit_least_squares(solver, antisymmetric):
+def test_fmap_solvers_match_explicit_least_squares(
+    solver, cg_rtol, rtol, antisymmetric, monkeypatch
+):
+    if cg_rtol is not None:
+        monkeypatch.setattr("czo.initial_maps.fmap_solve._CG_RTOL", cg_rtol)
     rng = np.random.default_rng(0)
     fi = _random_features(rng, 7, 9, 3, antisymmetric)
     fj = _random_features(rng, 7, 9, 3, antisymmetric)
@@ -98,7 +107,7 @@ def test_fmap_solvers_match_explicit_least_squares(solver, antisymmetric):
             orientation=orientation,
             solver=solver,
         )
-        np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(got, expected, rtol=rtol, atol=1e-2 * rtol)
     # Without operator terms the rows decouple.
     np.testing.assert_allclose(
         fmap_from_features(fi, fj, w_lap=0.05, w_orient=0.0, w_comm=0.0),

@@ -41,8 +41,11 @@ from czo.initial_maps.features import (
 )
 from czo.maps.convert import pinv_mass
 
-# PCG stops at this relative residual (solution within ~1e-8 of the direct solve).
-_CG_RTOL = 1e-10
+# PCG stops at this relative residual.  The initial maps are nearest neighbours of the
+# functional map's embedding: on 40 FAUST_r edges 1e-7 changed 267 of 200005 images (the
+# float32 search's own near-ties are of that order) at half the iterations of 1e-10
+# (docs/benchmarks.md, "Automatic initial maps (czo.initial_maps)").
+_CG_RTOL = 1e-7
 
 
 _CG_MAX_ITER = 1000
@@ -140,10 +143,16 @@ def _pcg_fmap(
     ops_i_t = ops_i.transpose(0, 2, 1)
     ops_j_t = ops_j.transpose(0, 2, 1)
     diag = w_lap * lap_pen
+    # The cross terms sum_g Q_g C P_g^T over the 2 n_ops pairs (Q, P) = (Q_f, P_f) and
+    # (Q_f^T, P_f^T) as two products: C [P_1^T ... P_G^T], then [Q_1 ... Q_G] times those
+    # blocks stacked (one batched product per term took 20 % longer: small GEMMs).
+    n_g = 2 * len(ops_i)
+    q_row = np.concatenate([ops_j, ops_j_t]).transpose(1, 0, 2).reshape(k_j, n_g * k_j)
+    p_row = np.concatenate([ops_i_t, ops_i]).transpose(1, 0, 2).reshape(k_i, n_g * k_i)
 
     def apply(C: np.ndarray) -> np.ndarray:
-        cross = (ops_j @ C[None] @ ops_i_t).sum(axis=0) + (ops_j_t @ C[None] @ ops_i).sum(axis=0)
-        return C @ gram_i + gram_j @ C + diag * C - cross
+        blocks = (C @ p_row).reshape(k_j, n_g, k_i).transpose(1, 0, 2).reshape(n_g * k_j, k_i)
+        return C @ gram_i + gram_j @ C + diag * C - q_row @ blocks
 
     blocks = np.broadcast_to(gram_i, (k_j, k_i, k_i)).copy()
     blocks[:, np.arange(k_i), np.arange(k_i)] += diag + np.diag(gram_j)[:, None]
@@ -152,7 +161,7 @@ def _pcg_fmap(
     blocks_inv = np.linalg.inv(blocks)
 
     def precondition(R: np.ndarray) -> np.ndarray:
-        return np.einsum("rab,rb->ra", blocks_inv, R)
+        return (blocks_inv @ R[:, :, None])[:, :, 0]
 
     B = wd * coef_j @ coef_i.T
     X = precondition(B)
