@@ -280,9 +280,9 @@ def spy_truncations(monkeypatch) -> list[tuple[int, bool]]:
     seen = []
     inner = ConsistentZoomOut._latent_bases
 
-    def spy(self, fmaps, weights, shapes, k, start, consistent, tol):
+    def spy(self, fmaps, weights, shapes, k, start, consistent, tol, early):
         seen.append((k, consistent))
-        return inner(self, fmaps, weights, shapes, k, start, consistent, tol)
+        return inner(self, fmaps, weights, shapes, k, start, consistent, tol, early)
 
     monkeypatch.setattr(ConsistentZoomOut, "_latent_bases", spy)
     return seen
@@ -350,12 +350,19 @@ def test_latent_tolerance_is_tight_only_at_the_last_two_iterations_and_dtype_is_
     assert seen == [3e-4, 3e-4, 3e-4, 1e-5, 1e-5]
     assert early.get_params()["latent_tol_early"] == 3e-4
     seen.clear()
+    dtypes.clear()
     ConsistentZoomOut(latent_truncation="hybrid", latent_tol_early=None, **schedule).fit(
         shapes, net
     )
     assert seen == [1e-4] * 5
-    # "auto": float64 below FLOAT32_MIN_SIZE (n k here is at most 10 x 35), float32 from it.
-    assert set(dtypes) == {np.float64}
+    # "auto" below FLOAT32_MIN_SIZE (n k here is at most 10 x 35): float32 before the last
+    # TIGHT_LAST solves, float64 for them and for early tolerances below FLOAT32_MIN_TOL.
+    assert dtypes == [np.float32] * 3 + [np.float64] * 2
+    dtypes.clear()
+    ConsistentZoomOut(latent_truncation="hybrid", latent_tol_early=1e-6, **schedule).fit(
+        shapes, net
+    )
+    assert dtypes == [np.float64] * 5
     for chosen, kwargs in (
         (np.float32, dict(latent_dtype="float32")),
         (np.float64, dict(latent_dtype="float64")),
@@ -366,7 +373,14 @@ def test_latent_tolerance_is_tight_only_at_the_last_two_iterations_and_dtype_is_
     monkeypatch.setattr(module, "FLOAT32_MIN_SIZE", len(shapes) * 30)
     dtypes.clear()
     ConsistentZoomOut(latent_truncation="hybrid", **schedule).fit(shapes, net)
-    assert dtypes == [np.float64, np.float64] + [np.float32] * 3  # k = 20, 25, then 30, 35, 35
+    # k = 20, 25 early (float32), 30 early, then 35, 35 (the last two) at n k >= 300.
+    assert dtypes == [np.float32] * 5
+    monkeypatch.setattr(module, "FLOAT32_MIN_SIZE", len(shapes) * 35)
+    dtypes.clear()
+    ConsistentZoomOut(latent_truncation="hybrid", latent_tol_early=1e-6, **schedule).fit(
+        shapes, net
+    )
+    assert dtypes == [np.float64] * 3 + [np.float32] * 2  # from n k = 10 x 35 on
     for bad in ("float16", np.float32, None):
         with pytest.raises(ValueError, match="latent_dtype"):
             ConsistentZoomOut(latent_dtype=bad)

@@ -99,11 +99,17 @@ halves the iterations but left one FAUST_r shape partly wrong (17.97 -> 18.53)."
 
 
 FLOAT32_MIN_SIZE = 50_000
-"""Smallest ``n k`` at which ``latent_dtype="auto"`` solves the latent step in float32 (500
-shapes at ``k = 100``).  At 1000 generated shapes (``n k = 10^5``) the latent step took
-213 s with it, 346 s in float64 (before the products with ``W`` left the GIL), error 7.07 ->
-7.12 x 10^-3; on FAUST_r (``10^4``) it moved one borderline shape, 17.97 -> 18.40
-(docs/benchmarks.md)."""
+"""Smallest ``n k`` at which ``latent_dtype="auto"`` solves every latent step in float32, the
+last :data:`TIGHT_LAST` too (500 shapes at ``k = 100``).  At 1000 generated shapes (``n k =
+10^5``) the latent step took 213 s with it, 346 s in float64 (before the products with ``W``
+left the GIL), error 7.07 -> 7.12 x 10^-3; on FAUST_r (``10^4``) it moved one borderline
+shape, 17.97 -> 18.40 (docs/benchmarks.md)."""
+
+
+FLOAT32_MIN_TOL = 1e-5
+"""Smallest tolerance of the early solves that ``latent_dtype="auto"`` takes in float32: on
+FAUST_r (``n k = 9000``) float32 took the iterations of float64 down to ``3e-6`` (25) and
+stalled at ``1e-6`` (94 against 27)."""
 
 
 def _positive(value: object) -> bool:
@@ -172,10 +178,14 @@ class ConsistentZoomOut:
         iterative solver's data (blocks of ``W``, preconditioner, workspaces; its sums and
         small dense problems stay float64, :func:`czo.sync.latent.latent_eigenvectors`).
         float32 halves its memory and about halves its time, but like any change of the
-        solves it moves the shapes that sit between two basins (FAUST_r from landmarks:
-        17.97 -> 18.40, one shape's five pairs); ``"auto"`` takes float32 from ``n k >=``
-        :data:`FLOAT32_MIN_SIZE`, where the latent step is the largest stage, and float64
-        below (docs/benchmarks.md).  The dense solver of small networks is float64.
+        solves it moves the shapes that sit between two basins (FAUST_r from landmarks,
+        every solve in float32: 17.97 -> 18.40, one shape's five pairs).  ``"auto"`` takes
+        float32 for the solves before the last :data:`TIGHT_LAST`, whose bases only start
+        the next iteration, at tolerances of at least :data:`FLOAT32_MIN_TOL` (FAUST_r:
+        latent step 79 -> 66 s, error from automatic maps 18.38 -> 18.32, from landmarks
+        18.14 -> 18.06), and every solve from ``n k >=`` :data:`FLOAT32_MIN_SIZE`, where
+        the latent step is the largest stage; the last ones below it in float64
+        (docs/benchmarks.md).  The dense solver of small networks is float64.
     seed : seed of cycle sampling.
     executor : where the per-shape and per-edge work runs: a
         :class:`concurrent.futures.Executor` (default: a thread pool over the cores, BLAS at
@@ -467,7 +477,9 @@ class ConsistentZoomOut:
         # the next iteration, which corrects them (docs/benchmarks.md, "Latent solver, session 6").
         final = t + TIGHT_LAST >= len(self.iterations)
         tol = self.latent_tol if final or self.latent_tol_early is None else self.latent_tol_early
-        r.Ys, r.latent = self._latent_bases(fmaps, weights, shapes, k, r.latent, consistent, tol)
+        r.Ys, r.latent = self._latent_bases(
+            fmaps, weights, shapes, k, r.latent, consistent, tol, early=not final
+        )
         del fmaps
         if self.orthonormalize:
             # On the threads: one polar factor per shape, 1.1 s per iteration on one thread at
@@ -509,10 +521,12 @@ class ConsistentZoomOut:
         """The 3-cycles that voting weighs the functional ``edges`` by (:func:`three_cycles`)."""
         return three_cycles(edges, max_cycles_per_edge=self.max_cycles_per_edge, seed=self.seed)
 
-    def _latent_dtype(self, size: int) -> type:
-        """Precision of the iterative latent solver for ``n k = size`` (``latent_dtype``)."""
+    def _latent_dtype(self, size: int, early: bool, tol: float) -> type:
+        """Precision of the iterative latent solver for ``n k = size`` and tolerance ``tol``
+        (``latent_dtype``); ``early``: a solve before the last :data:`TIGHT_LAST`."""
         if self.latent_dtype == "auto":
-            return np.float32 if size >= FLOAT32_MIN_SIZE else np.float64
+            early = early and tol >= FLOAT32_MIN_TOL
+            return np.float32 if early or size >= FLOAT32_MIN_SIZE else np.float64
         return np.dtype(self.latent_dtype).type
 
     def _latent_bases(
@@ -524,6 +538,7 @@ class ConsistentZoomOut:
         start: LatentEigenvectors | None,
         consistent: bool,
         tol: float,
+        early: bool,
     ) -> tuple[list[np.ndarray], LatentEigenvectors]:
         """:func:`czo.sync.latent.cclb` warm-started from ``start`` (the previous dimension's
         eigenvectors, extra ones included): per shape ``(k, floor(fraction k))``, the most
@@ -539,7 +554,7 @@ class ConsistentZoomOut:
             dense_max=self.dense_max,
             tol=tol,
             start=start,
-            dtype=self._latent_dtype(len(shapes) * k),
+            dtype=self._latent_dtype(len(shapes) * k, early, tol),
         )
         Ys = canonicalize(latent.bases(), [s.basis.evals[:k] for s in shapes])
         return (Ys if consistent else [Y[:, :m] for Y in Ys]), latent
