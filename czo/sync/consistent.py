@@ -108,7 +108,7 @@ shape, 17.97 -> 18.40 (docs/benchmarks.md)."""
 
 FLOAT32_MIN_TOL = 1e-5
 """Smallest tolerance of the early solves that ``latent_dtype="auto"`` takes in float32: on
-FAUST_r (``n k = 9000``) float32 took the iterations of float64 down to ``3e-6`` (25) and
+FAUST_r (``n k = 9500``) float32 took the iterations of float64 down to ``3e-6`` (25) and
 stalled at ``1e-6`` (94 against 27)."""
 
 
