@@ -151,8 +151,8 @@ def _pcg_fmap(
     p_row = np.concatenate([ops_i_t, ops_i]).transpose(1, 0, 2).reshape(k_i, n_g * k_i)
 
     def apply(C: np.ndarray) -> np.ndarray:
-        blocks = (C @ p_row).reshape(k_j, n_g, k_i).transpose(1, 0, 2).reshape(n_g * k_j, k_i)
-        return C @ gram_i + gram_j @ C + diag * C - q_row @ blocks
+        terms = (C @ p_row).reshape(k_j, n_g, k_i).transpose(1, 0, 2).reshape(n_g * k_j, k_i)
+        return C @ gram_i + gram_j @ C + diag * C - q_row @ terms
 
     blocks = np.broadcast_to(gram_i, (k_j, k_i, k_i)).copy()
     blocks[:, np.arange(k_i), np.arange(k_i)] += diag + np.diag(gram_j)[:, None]

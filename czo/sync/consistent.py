@@ -525,8 +525,8 @@ class ConsistentZoomOut:
         """Precision of the iterative latent solver for ``n k = size`` and tolerance ``tol``
         (``latent_dtype``); ``early``: a solve before the last :data:`TIGHT_LAST`."""
         if self.latent_dtype == "auto":
-            early = early and tol >= FLOAT32_MIN_TOL
-            return np.float32 if early or size >= FLOAT32_MIN_SIZE else np.float64
+            loose_early = early and tol >= FLOAT32_MIN_TOL
+            return np.float32 if loose_early or size >= FLOAT32_MIN_SIZE else np.float64
         return np.dtype(self.latent_dtype).type
 
     def _latent_bases(
