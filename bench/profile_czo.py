@@ -28,7 +28,9 @@ vertices, ``E`` directed edges refined (both directions of every pair for CZO-is
   vertex;
 * ``select`` (``latent_truncation="select"``): the second reading's iterations on the
   samples (every stage above up to the first dense search, once more) and one score
-  matrix per pair on the samples to compare the two;
+  matrix per pair on the samples to compare the two.  The two readings run side by side,
+  so the measured ``select`` is the wall time the second one added, and the other stages'
+  seconds until the comparison include the time they shared the cores with it;
 * ``dense maps``: the output maps of the given edges from the final embeddings,
   ``2 N_i N_j (m + 1)`` per pair, both directions from one score matrix (tiled scores stay
   in cache: no memory floor), plus the embeddings ``Phi_i Y_i`` (``2 N k m`` per shape).

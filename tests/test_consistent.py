@@ -280,20 +280,23 @@ def spy_truncations(monkeypatch) -> list[tuple[int, bool]]:
     seen = []
     inner = ConsistentZoomOut._latent_bases
 
-    def spy(self, fmaps, weights, shapes, k, start, consistent, tol, early):
+    def spy(self, fmaps, weights, shapes, k, start, consistent, tol, early, threads=None):
         seen.append((k, consistent))
-        return inner(self, fmaps, weights, shapes, k, start, consistent, tol, early)
+        return inner(self, fmaps, weights, shapes, k, start, consistent, tol, early, threads)
 
     monkeypatch.setattr(ConsistentZoomOut, "_latent_bases", spy)
     return seen
 
 
+@pytest.mark.parametrize("dense_max", [2000, 0])
 def test_select_runs_both_readings_on_the_samples_and_keeps_the_more_bijective(
-    collection, refined, monkeypatch
+    collection, refined, monkeypatch, dense_max
 ):
+    # dense_max=0: the iterative latent solver, one thread per reading side by side and
+    # all the cores for the chosen one alone, with the same bits.
     _, shapes = collection
     net = MapNetwork.from_shapes(shapes, refined[0])
-    schedule = dict(k_init=20, k_final=35, step=5, final_iterations=2)
+    schedule = dict(k_init=20, k_final=35, step=5, final_iterations=2, dense_max=dense_max)
     alone = {
         t: ConsistentZoomOut(latent_truncation=t, **schedule).fit(shapes, net)
         for t in ("hybrid", "consistent")
@@ -305,12 +308,14 @@ def test_select_runs_both_readings_on_the_samples_and_keeps_the_more_bijective(
     assert res.params["latent_truncation"] == "select"
     assert set(scores) == {"hybrid", "consistent"} and scores[chosen] == min(scores.values())
     assert all(0 <= v < 0.1 for v in scores.values())
-    # Both readings side by side on the samples (20, 25, 30), the chosen one alone from the
-    # first iteration encoded on every vertex (35, then twice more).
+    # Both readings side by side on the samples (20, 25, 30; in either order at each k, on
+    # two threads), the chosen one alone from the first iteration encoded on every vertex
+    # (35, then twice more).
     both = [(k, c) for k in (20, 25, 30) for c in (False, True)]
     rest = alone[chosen]
     tail = [(35, chosen == "consistent"), (35, True), (35, True)]
-    assert seen == both + tail
+    assert [sorted(seen[t : t + 2]) for t in (0, 2, 4)] == [both[:2], both[2:4], both[4:]]
+    assert seen[6:] == tail
     # The chosen run is the one of its reading alone, to the last bit.
     for Ya, Yb in zip(res.cclb, rest.cclb, strict=True):
         np.testing.assert_array_equal(Ya, Yb)

@@ -161,6 +161,21 @@ def test_warm_start_from_a_smaller_dimension_gives_the_same_eigenvectors():
     assert np.linalg.svd(a.T @ b / n, compute_uv=False).min() > 1 - 1e-9
 
 
+def test_iterative_solver_gives_the_same_bits_on_any_number_of_threads(monkeypatch):
+    # Row blocks one per core whatever n_threads, and the coarse factor and solves on one
+    # BLAS thread (OpenBLAS's change with its threads): so the two readings of "select",
+    # one thread each, give the maps of a reading run alone on all the cores.
+    monkeypatch.setattr("czo.sync.latent.n_cores", lambda: 2)
+    n, k = 40, 12
+    fmaps, w = noisy_network(n, k)
+    solve = [
+        latent_eigenvectors(fmaps, w, n, k, 10, dense_max=0, tol=1e-5, n_threads=t) for t in (1, 2)
+    ]
+    assert solve[0].iterations == solve[1].iterations > 0
+    np.testing.assert_array_equal(solve[0].values, solve[1].values)
+    np.testing.assert_array_equal(solve[0].vectors, solve[1].vectors)
+
+
 def test_two_level_preconditioner_with_clusters_matches_dense_eigh():
     # coarse_max = 5 k: the spanning tree is cut into clusters of >= 6 shapes.
     n, k = 30, 12

@@ -33,8 +33,9 @@ which the map between ANY two shapes follows by Eq. (5) (:meth:`CZOResult.p2p`).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import Executor
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
@@ -46,7 +47,7 @@ from czo.geometry.shape import Shape, mesh_patches
 from czo.maps.knn import Patches, mutual_nearest_neighbors, nearest_neighbors_pruned
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.memory import keep_freed_memory
-from czo.parallel import Runner, run_tasks, runner_for
+from czo.parallel import Runner, n_cores, run_tasks, runner_for
 from czo.sync.encode import (
     SampledBasis,
     SampleFactor,
@@ -146,9 +147,13 @@ class ConsistentZoomOut:
         result's ``params["selected_truncation"]`` and ``params["selection_bijectivity"]``).
         Neither reading wins everywhere (docs/benchmarks.md): hybrid on FAUST_r and
         camel_gallop, consistent on TOSCA_r's animals, and the more bijective one was the
-        more accurate on each.  Costs a second refinement on the samples; networks of more
-        than ``select_max_shapes`` shapes run the hybrid alone (``selection_bijectivity``
-        then empty).
+        more accurate on each.  Costs a second refinement on the samples, run side by
+        side with the first on two threads (each iterative latent solve on half the cores;
+        the maps are those of the chosen reading run alone, to the bit): on FAUST_r the
+        two readings' 11 iterations of ``k = 20 -> 70`` took 45 s instead of 54.5 s one
+        after the other (docs/benchmarks.md).  The history's ``select`` stage is the wall
+        time the second reading added.  Networks of more than ``select_max_shapes`` shapes
+        run the hybrid alone (``selection_bijectivity`` then empty).
     dense_last : encode the iterations at ``k_final`` from dense maps (Eq. 5 on every vertex
         at the previous iteration) instead of sample maps, as pyFM 1.3.1 does for the last;
         costs one dense nearest-neighbour search per pair of shapes with an edge and
@@ -356,35 +361,50 @@ class ConsistentZoomOut:
         # Both runs of "select" compare before the searches on every vertex, their main cost.
         compare_at = min(max(first_dense - 1, 0), len(ks) - 1)
         selection: dict[str, float] = {}
-        cycles: dict[tuple, np.ndarray] = {}
+        # The functional edges (j, i) are the same at every dimension: their 3-cycles once.
+        cycles = (
+            self._cycles(sorted((j, i) for i, j in edges)) if self.weighting == "voting" else None
+        )
+        # Two readings run side by side, one thread each: an iterative latent solve gains
+        # little from a second thread at these sizes (FAUST_r, n k = 9500, float32: 2.6 s on
+        # one, 2.9 s on two), so each takes its share of the cores; their per-edge tasks
+        # share the runner.  The maps do not depend on it (latent_eigenvectors' n_threads).
+        latent_threads = max(1, n_cores() // len(runs))
+        side_by_side = 0.0  # wall time of the iterations with both readings
+
+        def advance(r: _Run, t: int, maps: bool, threads: int | None) -> None:
+            """Steps 0-3 of iteration ``t`` of run ``r``, and step 4 if ``maps``."""
+            self._refine(r, t, ks[t], shapes, network, edges, data, factors, cycles, run, threads)
+            if maps:
+                self._next_maps(r, t + 1 >= first_dense, data, factors, patches, pairs, run)
+
         steps = iter(self.progress(self.ks)) if self.progress is not None else None
-        for t, k in enumerate(ks):
-            if steps is not None and t < len(self.ks):
-                next(steps)
-            for r in runs:
-                self._refine(r, t, k, shapes, network, edges, data, factors, cycles, run)
-            if len(runs) > 1 and t == compare_at:
-                watch = Stopwatch()
-                points = [s.mesh.vertices[s.samples] / np.sqrt(s.mesh.area) for s in shapes]
+        with ThreadPoolExecutor(len(runs)) as sides:
+            for t, k in enumerate(ks):
+                if steps is not None and t < len(self.ks):
+                    next(steps)
+                compare = len(runs) > 1 and t == compare_at
+                maps = t + 1 < len(ks) and not compare
+                if len(runs) == 1:
+                    advance(runs[0], t, maps, None)
+                else:
+                    started = time.perf_counter()
+                    n = len(runs)
+                    list(sides.map(advance, runs, [t] * n, [maps] * n, [latent_threads] * n))
+                    side_by_side += time.perf_counter() - started
+                if compare:
+                    watch = Stopwatch()
+                    selection = self._compare(runs, shapes, factors, pairs, run)
+                    best = min(runs, key=lambda r: selection[r.truncation])
+                    # "select": the wall time the second reading added, and the comparison.
+                    extra = max(side_by_side - best.seconds, 0.0)
+                    best.watch.seconds["select"] = extra + watch.lap("select")
+                    runs = [best]
+                    if t + 1 < len(ks):
+                        on_vertices = t + 1 >= first_dense
+                        self._next_maps(best, on_vertices, data, factors, patches, pairs, run)
                 for r in runs:
-                    emb = [
-                        run.submit(embed_samples, f, Y) for f, Y in zip(factors, r.Ys, strict=True)
-                    ]
-                    defects = [
-                        run.submit(_sample_bijectivity, emb[a], emb[b], points[a], points[b])
-                        for a, b in pairs
-                    ]
-                    selection[r.truncation] = float(np.mean(run.gather(defects)))
-                best = min(runs, key=lambda r: selection[r.truncation])
-                # The discarded run's time stays in the history, under "select".
-                spent = sum(r.seconds for r in runs if r is not best)
-                best.watch.seconds["select"] = spent + watch.lap("select")
-                runs = [best]
-            if t + 1 < len(ks):
-                for r in runs:
-                    self._next_maps(r, t + 1 >= first_dense, data, factors, patches, pairs, run)
-            for r in runs:
-                r.history.append(IterationRecord(k, r.weights, r.watch.seconds))
+                    r.history.append(IterationRecord(k, r.weights, r.watch.seconds))
         if steps is not None:
             next(steps, None)
         (r,) = runs
@@ -412,11 +432,13 @@ class ConsistentZoomOut:
         edges: list[tuple[int, int]],
         data: list,
         factors: list,
-        cycles: dict[tuple, np.ndarray],
+        cycles: np.ndarray | None,
         run: Runner,
+        latent_threads: int | None,
     ) -> None:
         """Steps 0-3 of iteration ``t`` at dimension ``k`` of run ``r``: encode its maps,
-        symmetrize, weigh, and its latent bases ``r.Ys``."""
+        symmetrize, weigh (by ``cycles``, :meth:`_cycles`), and its latent bases ``r.Ys``
+        (iterative solves on ``latent_threads`` threads, ``None``: the cores)."""
         r.watch = watch = Stopwatch()
         # Eq. (1): C_ji from T_ij, stored under the functional direction (j, i).  On every
         # vertex with the mass-weighted pseudo-inverse: a start that depended on the
@@ -453,18 +475,14 @@ class ConsistentZoomOut:
         if self.iso:
             fmaps = symmetrize(fmaps, self.symmetrize_by)
         watch.lap("symmetrize")
-        if self.weighting == "voting":
-            # The same functional edges at every dimension: their 3-cycles once.
-            key = tuple(sorted(fmaps))
-            if key not in cycles:
-                cycles[key] = self._cycles(list(key))
+        if cycles is not None:
             # A trusted point-wise edge T_ij is the functional edge (j, i).
             trusted = [(j, i) for i, j in network.trusted if (j, i) in fmaps]
             weights = voting_weights(
                 fmaps,
                 max_cycles_per_edge=self.max_cycles_per_edge,
                 seed=self.seed,
-                cycles=cycles[key],
+                cycles=cycles,
                 trusted=trusted,
             )
         else:
@@ -478,7 +496,15 @@ class ConsistentZoomOut:
         final = t + TIGHT_LAST >= len(self.iterations)
         tol = self.latent_tol if final or self.latent_tol_early is None else self.latent_tol_early
         r.Ys, r.latent = self._latent_bases(
-            fmaps, weights, shapes, k, r.latent, consistent, tol, early=not final
+            fmaps,
+            weights,
+            shapes,
+            k,
+            r.latent,
+            consistent,
+            tol,
+            early=not final,
+            threads=latent_threads,
         )
         del fmaps
         if self.orthonormalize:
@@ -517,6 +543,27 @@ class ConsistentZoomOut:
         run.wait(list(r.nn.values()))
         r.watch.lap("p2p")
 
+    def _compare(
+        self,
+        runs: list[_Run],
+        shapes: Sequence[Shape],
+        factors: list,
+        pairs: list[tuple[int, int]],
+        run: Runner,
+    ) -> dict[str, float]:
+        """``latent_truncation="select"``: each run's mean bijectivity defect between the
+        samples of every pair (:func:`_sample_bijectivity`), by its truncation."""
+        points = [s.mesh.vertices[s.samples] / np.sqrt(s.mesh.area) for s in shapes]
+        scores = {}
+        for r in runs:
+            emb = [run.submit(embed_samples, f, Y) for f, Y in zip(factors, r.Ys, strict=True)]
+            defects = [
+                run.submit(_sample_bijectivity, emb[a], emb[b], points[a], points[b])
+                for a, b in pairs
+            ]
+            scores[r.truncation] = float(np.mean(run.gather(defects)))
+        return scores
+
     def _cycles(self, edges: list[tuple[int, int]]) -> np.ndarray:
         """The 3-cycles that voting weighs the functional ``edges`` by (:func:`three_cycles`)."""
         return three_cycles(edges, max_cycles_per_edge=self.max_cycles_per_edge, seed=self.seed)
@@ -539,11 +586,12 @@ class ConsistentZoomOut:
         consistent: bool,
         tol: float,
         early: bool,
+        threads: int | None = None,
     ) -> tuple[list[np.ndarray], LatentEigenvectors]:
         """:func:`czo.sync.latent.cclb` warm-started from ``start`` (the previous dimension's
         eigenvectors, extra ones included): per shape ``(k, floor(fraction k))``, the most
         consistent directions when ``consistent``, else the first canonical ones; and the
-        eigenvectors for the next dimension."""
+        eigenvectors for the next dimension.  ``threads``: of the iterative solver."""
         m = max(1, int(np.floor(self.latent_fraction * k)))
         latent = latent_eigenvectors(
             fmaps,
@@ -554,6 +602,7 @@ class ConsistentZoomOut:
             dense_max=self.dense_max,
             tol=tol,
             start=start,
+            n_threads=threads,
             dtype=self._latent_dtype(len(shapes) * k, early, tol),
         )
         Ys = canonicalize(latent.bases(), [s.basis.evals[:k] for s in shapes])

@@ -149,6 +149,7 @@ def latent_eigenvectors(
         padded with zero rows for the new dimensions, start LOBPCG; the other wanted columns
         start as unit vectors carried along a spanning tree of the network.
     n_threads : threads for the iterative solver (default: the cores), one BLAS thread each.
+        The result does not depend on them (the cores set its row blocks).
     dtype : precision of the iterative solver's data: the blocks of ``W`` and its products
         (:class:`~czo.sync.latent_solver.LatentOperator`), the preconditioner's blocks and
         the LOBPCG workspaces.  Its sums (Gram matrices, norms), the Rayleigh-Ritz problems
@@ -161,9 +162,13 @@ def latent_eigenvectors(
         vals, vecs = sla.eigh(W, subset_by_index=[0, m - 1], driver="evr")
         return LatentEigenvectors(vals, vecs.reshape(n_shapes, k, m), m)
     p = min(N, m + max(8, m // 10))
-    threads = n_threads or n_cores()
-    shape_bounds = np.linspace(0, n_shapes, min(threads, n_shapes) + 1).round().astype(np.int64)
-    with ThreadPoolExecutor(threads) as pool, threadpool_limits(1):
+    # The row blocks are one per core whatever n_threads, so the sums over them, and so
+    # the result, do not depend on the threads that run them.
+    blocks = min(n_cores(), n_shapes)
+    shape_bounds = np.linspace(0, n_shapes, blocks + 1).round().astype(np.int64)
+    threads = min(n_threads or n_cores(), blocks)
+    with ThreadPoolExecutor(threads) as executor, threadpool_limits(1):
+        pool = executor if threads > 1 else None  # one thread: the blocks in turn, here
         op = LatentOperator(fmaps, weights, n_shapes, k, shape_bounds, pool, dtype)
         precond = TwoLevelPreconditioner(op, fmaps, weights)
         # Start: the previous solution's vectors, extra ones included (zero rows for the new

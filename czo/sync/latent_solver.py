@@ -426,9 +426,9 @@ class TwoLevelPreconditioner:
         self._members = [np.flatnonzero(cluster == c) for c in range(nc)]
         self._T_stack = [T[idx].reshape(-1, k).astype(op.dtype) for idx in self._members]
         sizes = np.cumsum([0] + [len(idx) for idx in self._members])
-        threads = len(rows.bounds) - 1
-        # Clusters split over the threads by their number of shapes.
-        bounds = np.searchsorted(sizes, np.linspace(0, n, threads + 1)).clip(0, nc)
+        parts = len(rows.bounds) - 1
+        # Clusters split into as many parts as the operator's row blocks, by their shapes.
+        bounds = np.searchsorted(sizes, np.linspace(0, n, parts + 1)).clip(0, nc)
         bounds[0], bounds[-1] = 0, nc
         self._by_cluster = RowBlocks(bounds, rows.pool)
         # Coarse matrix P_c^T W P_c, block (c, d) = sum of T_a^T W_ab T_b over a in c, b in d,
@@ -479,7 +479,7 @@ class TwoLevelPreconditioner:
         # W is positive semi-definite with its wanted eigenvalues near 0: a small shift
         # keeps the coarse factor defined without changing what it amplifies.
         Ac[np.diag_indices_from(Ac)] += 1e-8 * op.scale
-        with threadpool_limits(max(1, len(rows.bounds) - 1)):
+        with threadpool_limits(1):  # as the solves with it (__call__)
             self.factor = sla.cho_factor(Ac, lower=False, overwrite_a=True, check_finite=False)
 
     def transported(self, columns: np.ndarray) -> np.ndarray:
@@ -505,11 +505,12 @@ class TwoLevelPreconditioner:
                 r[c] = self._T_stack[c].T @ R3[idx].reshape(-1, a)
 
         self._by_cluster.map(restrict)
-        # On this thread with the BLAS threads of the row blocks: SciPy's LAPACK wrappers
-        # hold the GIL, so one solve per thread ran one after the other (1000 shapes, 3300
-        # coarse unknowns, 99 columns: 0.094 s on two Python threads, 0.053 s on two BLAS
-        # threads).
-        with threadpool_limits(max(1, len(rows.bounds) - 1)):
+        # On one BLAS thread: OpenBLAS's Cholesky factor and solves change with its thread
+        # count, and the result must not depend on the solver's threads (two BLAS threads
+        # were no faster for the factor, 0.66 s at 4000 coarse unknowns; a 1000-shape solve
+        # took 19.2 and 21.6 s with one, 19.8 and 18.9 s with two).  SciPy's LAPACK wrappers
+        # hold the GIL, so one solve per Python thread would not run side by side.
+        with threadpool_limits(1):
             z = sla.cho_solve(self.factor, r.reshape(nc * k, a), check_finite=False)
         z3 = z.reshape(nc, k, a).astype(out.dtype)
 
