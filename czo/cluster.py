@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from threadpoolctl import threadpool_limits
+
+from czo.parallel import blas_threads
 
 __all__ = ["DaskRunner", "dask_client", "realign", "scheduler_file_address"]
 
@@ -60,7 +61,7 @@ def realign(obj: Any) -> Any:
 
 
 def _one_blas_thread(fn: Callable, *args: Any) -> Any:
-    with threadpool_limits(1):
+    with blas_threads(1):
         return fn(*(realign(a) for a in args))
 
 

@@ -35,7 +35,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from typing import Any, Protocol
 
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 __all__ = [
     "Runner",
@@ -46,7 +46,27 @@ __all__ = [
     "iter_tasks",
     "run_tasks",
 ]
-__all__ += ["iter_in_processes", "process_count", "n_cores"]
+__all__ += ["iter_in_processes", "process_count", "n_cores", "blas_threads"]
+
+_controller: ThreadpoolController | None = None
+
+
+def blas_threads(n: int) -> Any:
+    """BLAS (and OpenMP) limited to ``n`` threads, as ``threadpoolctl.threadpool_limits(n)``:
+    a context manager (or call ``restore_original_limits()`` on the result).
+
+    One controller serves every call, made at the first after NumPy's and SciPy's BLAS are
+    loaded: ``threadpool_limits`` looks up the loaded libraries at each call, 0.2-2 ms, and
+    a FAUST_r latent solve made 525 calls (1.81-2.15 s with it, 1.12-1.33 s with the one
+    controller).  The limit is process-wide, as the libraries' thread counts are.
+    """
+    global _controller
+    if _controller is None:
+        import numpy  # noqa: F401  (their BLAS libraries loaded before the controller looks)
+        import scipy.linalg  # noqa: F401
+
+        _controller = ThreadpoolController()
+    return _controller.limit(limits=n)
 
 
 class Runner(Protocol):
@@ -77,7 +97,7 @@ class LocalRunner:
         self.executor = ThreadPoolExecutor(n_cores()) if executor is None else executor
 
     def __enter__(self) -> LocalRunner:
-        self._blas = threadpool_limits(1)
+        self._blas = blas_threads(1)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -147,7 +167,7 @@ def iter_tasks(fn: Callable, items: Sequence, executor: Executor | Any | None = 
     if executor is None and len(items) <= 1:
         yield from (fn(x) for x in items)
         return
-    with threadpool_limits(1):
+    with blas_threads(1):
         if is_dask_client(executor):
             with runner_for(executor) as run:
                 yield from run.gather([run.submit(fn, x) for x in items])
@@ -167,7 +187,7 @@ def _recording(fn: Callable, args: tuple) -> tuple[bool, Any, list]:
     """``fn(*args)`` with one BLAS thread, in a worker: ``(True, value, warnings)``, or
     ``(False, exception, warnings)`` when it raised (so the caller can tell the task's own
     error from a failure of the pool)."""
-    with warnings.catch_warnings(record=True) as caught, threadpool_limits(1):
+    with warnings.catch_warnings(record=True) as caught, blas_threads(1):
         warnings.simplefilter("always")
         try:
             ok, value = True, fn(*args)

@@ -6,8 +6,9 @@ import warnings
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
 import pytest
+from threadpoolctl import threadpool_info
 
-from czo.parallel import iter_in_processes, n_cores, process_count
+from czo.parallel import blas_threads, iter_in_processes, n_cores, process_count
 
 needs_two_cores = pytest.mark.skipif(n_cores() < 2, reason="worker processes need 2 cores")
 
@@ -72,3 +73,22 @@ def test_process_count_follows_the_pool_it_replaces():
         assert process_count(pool, 100) == 0
     with ProcessPoolExecutor(2) as pool:
         assert process_count(pool, 100) == 0  # places its tasks itself
+
+
+def test_blas_threads_limits_every_blas_library_and_restores_them():
+    # NumPy's and SciPy's wheels each load their own OpenBLAS: the one controller of
+    # blas_threads must hold both, though it is made once.
+    import scipy.linalg  # noqa: F401
+
+    def blas() -> list[int]:
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    before = blas()
+    for _ in range(2):
+        with blas_threads(1):
+            assert blas() == [1] * len(before)
+        assert blas() == before
+    limiter = blas_threads(1)
+    assert blas() == [1] * len(before)
+    limiter.restore_original_limits()
+    assert blas() == before

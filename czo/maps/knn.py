@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
-from threadpoolctl import threadpool_limits
 
+from czo.parallel import blas_threads
 from czo.validation import check_indices
 
 __all__ = [
@@ -81,7 +81,7 @@ def _over_row_tiles(
     each, a score buffer per call), or in turn with one ``buf_shape`` score buffer for all
     tiles, ``tile(start, buf)`` (a fresh one per tile costs page faults)."""
     if n_jobs > 1 and len(starts) > 1:
-        with threadpool_limits(1), ThreadPoolExecutor(n_jobs) as pool:
+        with blas_threads(1), ThreadPoolExecutor(n_jobs) as pool:
             list(pool.map(tile, starts))
     else:
         buf = np.empty(buf_shape, dtype=dtype)
@@ -322,7 +322,7 @@ def mutual_nearest_neighbors(
     # Ranges of whole tiles, merged in row order with a strict `<`: ties keep the lower row,
     # exactly as one pass over all tiles does.
     bounds = [rows * round(t * n_x / (rows * n_parts)) for t in range(n_parts)] + [n_x]
-    with threadpool_limits(1), ThreadPoolExecutor(n_parts) as pool:
+    with blas_threads(1), ThreadPoolExecutor(n_parts) as pool:
         parts = list(pool.map(search, bounds[:-1], bounds[1:]))
     best, y_to_x = parts[0]
     for v, idx in parts[1:]:
@@ -597,7 +597,7 @@ def nearest_neighbors_pruned(
     starts_q = range(0, n_x, _PRUNE_BLOCK)
     n_jobs = _jobs(n_jobs, n_x, n_y)
     if n_jobs > 1 and len(starts_q) > 1:
-        with threadpool_limits(1), ThreadPoolExecutor(n_jobs) as pool:
+        with blas_threads(1), ThreadPoolExecutor(n_jobs) as pool:
             list(pool.map(block, starts_q))
     else:
         for b0 in starts_q:

@@ -26,11 +26,10 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from czo.geometry.shape import Shape
 from czo.maps.network import MapNetwork, check_fit_inputs
-from czo.parallel import runner_for
+from czo.parallel import blas_threads, runner_for
 from czo.sync.consistent import ConsistentZoomOut
 from czo.sync.result import CZOResult
 
@@ -199,7 +198,7 @@ class AutoConsistentZoomOut:
         est = ConsistentZoomOut(iso=self.choice.method == "czo-iso", **self._params)
         # The inputs are checked: run the iterations as ConsistentZoomOut.fit does, without
         # checking them a second time (0.15 s on camel_gallop).
-        with threadpool_limits(1), runner_for(est.executor) as run:
+        with blas_threads(1), runner_for(est.executor) as run:
             result = est._iterate(shapes, network, run)
         result.params = {**result.params, "method_choice": asdict(self.choice)}
         return result

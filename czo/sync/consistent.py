@@ -41,13 +41,12 @@ from functools import partial
 from typing import Any
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from czo.geometry.shape import Shape, mesh_patches
 from czo.maps.knn import Patches, mutual_nearest_neighbors, nearest_neighbors_pruned
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.memory import keep_freed_memory
-from czo.parallel import Runner, n_cores, run_tasks, runner_for
+from czo.parallel import Runner, blas_threads, n_cores, run_tasks, runner_for
 from czo.sync.encode import (
     SampledBasis,
     SampleFactor,
@@ -320,7 +319,7 @@ class ConsistentZoomOut:
         # Every step is many small products: one BLAS thread, parallelism across tasks
         # (measured: multi-threaded OpenBLAS made the small GEMMs and the eigh 10x slower).
         # Each iteration frees and reallocates arrays of 100 MB and more: kept (czo.memory).
-        with threadpool_limits(1), keep_freed_memory():
+        with blas_threads(1), keep_freed_memory():
             return self._fit(shapes, network)
 
     def _fit(self, shapes: Sequence[Shape], network: MapNetwork) -> CZOResult:

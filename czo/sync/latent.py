@@ -28,9 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-from threadpoolctl import threadpool_limits
 
-from czo.parallel import n_cores
+from czo.parallel import blas_threads, n_cores
 from czo.sync.latent_solver import (
     LatentOperator,
     RowBlocks,
@@ -167,7 +166,7 @@ def latent_eigenvectors(
     blocks = min(n_cores(), n_shapes)
     shape_bounds = np.linspace(0, n_shapes, blocks + 1).round().astype(np.int64)
     threads = min(n_threads or n_cores(), blocks)
-    with ThreadPoolExecutor(threads) as executor, threadpool_limits(1):
+    with ThreadPoolExecutor(threads) as executor, blas_threads(1):
         pool = executor if threads > 1 else None  # one thread: the blocks in turn, here
         op = LatentOperator(fmaps, weights, n_shapes, k, shape_bounds, pool, dtype)
         precond = TwoLevelPreconditioner(op, fmaps, weights)

@@ -44,7 +44,8 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
-from threadpoolctl import threadpool_limits
+
+from czo.parallel import blas_threads
 
 __all__ = [
     "RowBlocks",
@@ -81,7 +82,7 @@ class RowBlocks:
         """``[fn(lo, hi) for each block]`` in block order, with one BLAS thread each."""
 
         def one(t: int):
-            with threadpool_limits(1):
+            with blas_threads(1):
                 return fn(int(self.bounds[t]), int(self.bounds[t + 1]))
 
         blocks = range(len(self.bounds) - 1)
@@ -286,7 +287,7 @@ def _polar_rows(A: np.ndarray, rows: RowBlocks) -> np.ndarray:
     parts = np.array_split(np.arange(len(A)), max(1, min(threads, len(A))))
 
     def one(idx: np.ndarray) -> np.ndarray:
-        with threadpool_limits(1):
+        with blas_threads(1):
             U, _, Vt = np.linalg.svd(A[idx])
             return U @ Vt
 
@@ -455,7 +456,7 @@ class TwoLevelPreconditioner:
 
         def batch(task: tuple[bool, int]):
             diagonal, lo = task
-            with threadpool_limits(1):
+            with blas_threads(1):
                 if diagonal:
                     sl = slice(lo, lo + _BATCH)
                     c = cluster[sl]
@@ -479,7 +480,7 @@ class TwoLevelPreconditioner:
         # W is positive semi-definite with its wanted eigenvalues near 0: a small shift
         # keeps the coarse factor defined without changing what it amplifies.
         Ac[np.diag_indices_from(Ac)] += 1e-8 * op.scale
-        with threadpool_limits(1):  # as the solves with it (__call__)
+        with blas_threads(1):  # as the solves with it (__call__)
             self.factor = sla.cho_factor(Ac, lower=False, overwrite_a=True, check_finite=False)
 
     def transported(self, columns: np.ndarray) -> np.ndarray:
@@ -510,7 +511,7 @@ class TwoLevelPreconditioner:
         # were no faster for the factor, 0.66 s at 4000 coarse unknowns; a 1000-shape solve
         # took 19.2 and 21.6 s with one, 19.8 and 18.9 s with two).  SciPy's LAPACK wrappers
         # hold the GIL, so one solve per Python thread would not run side by side.
-        with threadpool_limits(1):
+        with blas_threads(1):
             z = sla.cho_solve(self.factor, r.reshape(nc * k, a), check_finite=False)
         z3 = z.reshape(nc, k, a).astype(out.dtype)
 

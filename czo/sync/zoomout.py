@@ -19,12 +19,12 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis
 from czo.maps.convert import check_p2p, p2p_from_fmap
 from czo.maps.knn import Patches, nearest_neighbors_checked
+from czo.parallel import blas_threads
 from czo.sync.encode import factor_rows, factor_solve
 from czo.validation import check_indices
 
@@ -154,7 +154,7 @@ def zoomout(
     images = basis_j.evecs[p2p_ij[samples_i], :k_final]
     fmap_ji = None
     # Small products: one BLAS thread is faster than two fighting over them.
-    with threadpool_limits(1):
+    with blas_threads(1):
         # Eq. (1) by least squares at every k from one factorisation.
         factor = factor_rows(phi_i[:, :k_final], "zoomout source shape")
         for t, k in enumerate(ks):
