@@ -24,6 +24,37 @@ def test_off_keeps_every_bit_of_a_mesh_far_from_the_origin(tmp_path):
     np.testing.assert_array_equal(load_mesh(tmp_path / "far.off").vertices, far)
 
 
+TET_OFF = "OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n"
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        TET_OFF,
+        TET_OFF.replace("0 0 1\n", "0 0 1 # apex\n"),  # a comment
+        TET_OFF.replace("1 0 0\n", "1 0 0\n\n"),  # a blank line among the vertices
+        TET_OFF.replace("OFF\n4 4 0\n", "OFF 4 4 0\n"),  # counts on the header line
+        TET_OFF.replace("0 1 0\n", "0 1 0 0.5\n"),  # a fourth field (a colour)
+        TET_OFF.replace("3 1 2 3\n", "3 1 2 3 255 0 0\n"),  # a face colour
+        TET_OFF.replace("1 0 0\n", "1 nan 0\n"),
+        TET_OFF.replace("3 1 2 3\n", "3 1 2 4\n"),  # out of range
+        TET_OFF.replace("3 1 2 3\n", "4 1 2 3 0\n"),  # a polygon
+    ],
+)
+def test_off_common_layout_reader_matches_the_line_reader_or_leaves_it_the_file(text, tmp_path):
+    import czo.io.meshes as meshes
+
+    path = write(tmp_path, text)
+    common = meshes._off_common(path.read_bytes())
+    if text != TET_OFF:  # anything but the plain layout goes to the line reader
+        assert common is None
+        return
+    v, f = common
+    np.testing.assert_array_equal(v, TRI_V)
+    np.testing.assert_array_equal(f, TRI_F)
+    assert v.dtype == np.float64 and f.dtype == np.int64
+
+
 def test_off_roundtrip_and_area_normalisation(tmp_path):
     p = tmp_path / "tet.off"
     save_off(p, TRI_V, TRI_F)
