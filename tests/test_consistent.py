@@ -292,8 +292,9 @@ def spy_truncations(monkeypatch) -> list[tuple[int, bool]]:
 def test_select_runs_both_readings_on_the_samples_and_keeps_the_more_bijective(
     collection, refined, monkeypatch, dense_max
 ):
-    # dense_max=0: the iterative latent solver, one thread per reading side by side and
-    # all the cores for the chosen one alone, with the same bits.
+    # dense_max=0: the iterative latent solver, the readings side by side with one thread
+    # each and the chosen one alone on all the cores, with the same bits; 2000: the dense
+    # solver, the readings in turn.
     _, shapes = collection
     net = MapNetwork.from_shapes(shapes, refined[0])
     schedule = dict(k_init=20, k_final=35, step=5, final_iterations=2, dense_max=dense_max)
@@ -308,9 +309,9 @@ def test_select_runs_both_readings_on_the_samples_and_keeps_the_more_bijective(
     assert res.params["latent_truncation"] == "select"
     assert set(scores) == {"hybrid", "consistent"} and scores[chosen] == min(scores.values())
     assert all(0 <= v < 0.1 for v in scores.values())
-    # Both readings side by side on the samples (20, 25, 30; in either order at each k, on
-    # two threads), the chosen one alone from the first iteration encoded on every vertex
-    # (35, then twice more).
+    # Both readings on the samples (20, 25, 30; in either order at each k when side by
+    # side), the chosen one alone from the first iteration encoded on every vertex (35,
+    # then twice more).
     both = [(k, c) for k in (20, 25, 30) for c in (False, True)]
     rest = alone[chosen]
     tail = [(35, chosen == "consistent"), (35, True), (35, True)]

@@ -147,12 +147,13 @@ class ConsistentZoomOut:
         Neither reading wins everywhere (docs/benchmarks.md): hybrid on FAUST_r and
         camel_gallop, consistent on TOSCA_r's animals, and the more bijective one was the
         more accurate on each.  Costs a second refinement on the samples, run side by
-        side with the first on two threads (each iterative latent solve on half the cores;
-        the maps are those of the chosen reading run alone, to the bit): on FAUST_r the
-        two readings' 11 iterations of ``k = 20 -> 70`` took 45 s instead of 54.5 s one
-        after the other (docs/benchmarks.md).  The history's ``select`` stage is the wall
-        time the second reading added.  Networks of more than ``select_max_shapes`` shapes
-        run the hybrid alone (``selection_bijectivity`` then empty).
+        side with the first on two threads where the latent solve is iterative (each
+        solve on half the cores; the maps are those of the chosen reading run alone, to
+        the bit): on FAUST_r the two readings' 11 iterations of ``k = 20 -> 70`` took 45 s
+        instead of 54.5 s one after the other (docs/benchmarks.md).  The history's
+        ``select`` stage is the wall time the second reading added.  Networks of more than
+        ``select_max_shapes`` shapes run the hybrid alone (``selection_bijectivity`` then
+        empty).
     dense_last : encode the iterations at ``k_final`` from dense maps (Eq. 5 on every vertex
         at the previous iteration) instead of sample maps, as pyFM 1.3.1 does for the last;
         costs one dense nearest-neighbour search per pair of shapes with an edge and
@@ -364,12 +365,14 @@ class ConsistentZoomOut:
         cycles = (
             self._cycles(sorted((j, i) for i, j in edges)) if self.weighting == "voting" else None
         )
-        # Two readings run side by side, one thread each: an iterative latent solve gains
-        # little from a second thread at these sizes (FAUST_r, n k = 9500, float32: 2.6 s on
-        # one, 2.9 s on two), so each takes its share of the cores; their per-edge tasks
-        # share the runner.  The maps do not depend on it (latent_eigenvectors' n_threads).
+        # Where the latent solve is iterative, two readings run side by side, one thread
+        # each: such a solve gains little from a second thread at these sizes (FAUST_r, n k =
+        # 9500, float32: 2.6 s on one, 2.9 s on two), so each takes its share of the cores;
+        # their per-edge tasks share the runner.  The dense solver holds the GIL: there the
+        # readings run in turn (side by side, camel_gallop took 5-8 % longer).  The maps are
+        # the same either way (latent_eigenvectors' n_threads).
         latent_threads = max(1, n_cores() // len(runs))
-        side_by_side = 0.0  # wall time of the iterations with both readings
+        both_wall = 0.0  # wall time of the iterations with both readings
 
         def advance(r: _Run, t: int, maps: bool, threads: int | None) -> None:
             """Steps 0-3 of iteration ``t`` of run ``r``, and step 4 if ``maps``."""
@@ -384,19 +387,21 @@ class ConsistentZoomOut:
                     next(steps)
                 compare = len(runs) > 1 and t == compare_at
                 maps = t + 1 < len(ks) and not compare
-                if len(runs) == 1:
-                    advance(runs[0], t, maps, None)
-                else:
-                    started = time.perf_counter()
-                    n = len(runs)
+                started = time.perf_counter()
+                n = len(runs)
+                if n > 1 and len(shapes) * k > self.dense_max:
                     list(sides.map(advance, runs, [t] * n, [maps] * n, [latent_threads] * n))
-                    side_by_side += time.perf_counter() - started
+                else:
+                    for r in runs:
+                        advance(r, t, maps, None)
+                if n > 1:
+                    both_wall += time.perf_counter() - started
                 if compare:
                     watch = Stopwatch()
                     selection = self._compare(runs, shapes, factors, pairs, run)
                     best = min(runs, key=lambda r: selection[r.truncation])
                     # "select": the wall time the second reading added, and the comparison.
-                    extra = max(side_by_side - best.seconds, 0.0)
+                    extra = max(both_wall - best.seconds, 0.0)
                     best.watch.seconds["select"] = extra + watch.lap("select")
                     runs = [best]
                     if t + 1 < len(ks):
