@@ -39,6 +39,7 @@ TET_OFF = "OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 
         TET_OFF.replace("1 0 0\n", "1 nan 0\n"),
         TET_OFF.replace("3 1 2 3\n", "3 1 2 4\n"),  # out of range
         TET_OFF.replace("3 1 2 3\n", "4 1 2 3 0\n"),  # a polygon
+        TET_OFF.replace("4 4 0", "\u00b2 4 0"),  # a digit that int() does not read
     ],
 )
 def test_off_common_layout_reader_matches_the_line_reader_or_leaves_it_the_file(text, tmp_path):

@@ -109,7 +109,7 @@ def _off_common(data: bytes) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     lines = text.rstrip().split("\n")
     counts = lines[1].split() if len(lines) > 2 and lines[0].strip() == "OFF" else []
-    if len(counts) != 3 or not all(c.isdigit() for c in counts):
+    if len(counts) != 3 or not all(c.isascii() and c.isdigit() for c in counts):
         return None
     nv, nf = int(counts[0]), int(counts[1])
     if nv == 0 or nf == 0 or len(lines) != 2 + nv + nf:
