@@ -14,6 +14,7 @@ from czo.sync.latent import (
     latent_block_matrix,
     latent_eigenvectors,
     orthonormalize_columns,
+    solved_densely,
 )
 from czo.sync.latent_solver import (
     LatentOperator,
@@ -159,6 +160,15 @@ def test_warm_start_from_a_smaller_dimension_gives_the_same_eigenvectors():
         np.testing.assert_allclose(sol.values[:k], vals[:k], rtol=1e-9)
     a, b = (np.vstack(s.bases()) for s in (cold, warm))
     assert np.linalg.svd(a.T @ b / n, compute_uv=False).min() > 1 - 1e-9
+
+
+def test_solved_densely_is_the_solver_latent_eigenvectors_takes():
+    n, k = 30, 12
+    fmaps, w = noisy_network(n, k)
+    for dense_max in (n * k, n * k - 1):
+        sol = latent_eigenvectors(fmaps, w, n, k, 6, dense_max=dense_max, tol=1e-4)
+        assert solved_densely(n, k, dense_max) == (dense_max == n * k)
+        assert (sol.iterations == 0) == solved_densely(n, k, dense_max)
 
 
 def test_iterative_solver_gives_the_same_bits_on_any_number_of_threads(monkeypatch):

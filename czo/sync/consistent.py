@@ -64,6 +64,7 @@ from czo.sync.latent import (
     canonicalize,
     latent_eigenvectors,
     orthonormalize_columns,
+    solved_densely,
 )
 from czo.sync.result import CZOResult, IterationRecord
 from czo.sync.voting import three_cycles, voting_weights
@@ -385,11 +386,11 @@ class ConsistentZoomOut:
             for t, k in enumerate(ks):
                 if steps is not None and t < len(self.ks):
                     next(steps)
-                compare = len(runs) > 1 and t == compare_at
+                n = len(runs)
+                compare = n > 1 and t == compare_at
                 maps = t + 1 < len(ks) and not compare
                 started = time.perf_counter()
-                n = len(runs)
-                if n > 1 and len(shapes) * k > self.dense_max:
+                if n > 1 and not solved_densely(len(shapes), k, self.dense_max):
                     list(sides.map(advance, runs, [t] * n, [maps] * n, [latent_threads] * n))
                 else:
                     for r in runs:

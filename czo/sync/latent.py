@@ -46,6 +46,7 @@ __all__ = [
     "canonicalize",
     "cclb",
     "orthonormalize_columns",
+    "solved_densely",
 ]
 
 
@@ -122,6 +123,12 @@ class LatentEigenvectors:
         return list(np.sqrt(n) * self.vectors[:, :, : self.m])
 
 
+def solved_densely(n_shapes: int, k: int, dense_max: int) -> bool:
+    """Whether :func:`latent_eigenvectors` solves a network of ``n_shapes`` at dimension ``k``
+    with the dense ``eigh`` (``n k <= dense_max``) rather than the iterative solver."""
+    return n_shapes * k <= dense_max
+
+
 def latent_eigenvectors(
     fmaps: Mapping[tuple[int, int], np.ndarray],
     weights: Mapping[tuple[int, int], float],
@@ -156,7 +163,7 @@ def latent_eigenvectors(
     """
     m = k if m is None else m
     N = n_shapes * k
-    if N <= dense_max:
+    if solved_densely(n_shapes, k, dense_max):
         W = latent_block_matrix(fmaps, weights, n_shapes, k)
         vals, vecs = sla.eigh(W, subset_by_index=[0, m - 1], driver="evr")
         return LatentEigenvectors(vals, vecs.reshape(n_shapes, k, m), m)
