@@ -15,6 +15,8 @@ from czo.evaluation.quality import (
     FLAG_SCORE,
     QualityReport,
     _edge_graph,
+    input_map_quality,
+    map_disagreement,
     map_quality,
     network_map_quality,
     orientation_score,
@@ -57,6 +59,8 @@ def test_sync_warns_about_consistent_but_wrong_shape(folders, capsys, tmp_path):
     text = capsys.readouterr().out
     name = coll.meshes[MIRRORED].name
     assert "warning: 8 of 20 refined maps are likely wrong" in text
+    # 8 of 20 refined maps flagged: the others are no reference for the input maps.
+    assert "input maps: scored by their own measures (over 25% of the refined" in text
     shapes_line = next(ln for ln in text.splitlines() if "shapes wrong against most" in ln)
     assert name in shapes_line and shapes_line.count("sym_") == 1
     assert "--landmarks" in text
@@ -302,3 +306,77 @@ def test_probes_in_worker_processes_equal_the_threads(pair, monkeypatch):
     for a, b in zip(in_threads, in_processes, strict=True):
         for f in dataclasses.fields(a):
             np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name))
+
+
+def test_map_disagreement_is_the_distance_between_the_images(pair):
+    coll, shapes, probes = pair
+    mesh = shapes[1].mesh
+    at = probes[0].points[probes[0].samples]
+    true = coll.ground_truth(0, 1)[at]
+    mirror = coll.ground_truth(0, 1, mirrored=True)[at]
+    assert map_disagreement(probes[1], true, true) == 0.0
+    # Against exact edge-graph distances between the true and the mirrored images: each
+    # image is snapped to its nearest sample, at most the covering radius r away.
+    d = dijkstra(_edge_graph(mesh), indices=true)
+    exact = d[np.arange(len(true)), mirror].mean()
+    r = _covering_radius(probes[1], mesh)
+    assert exact > 4 * r  # the mirror moves points far: the test can tell the two apart
+    assert abs(map_disagreement(probes[1], true, mirror) - exact) <= 2 * r
+    with pytest.raises(ValueError, match="one shape"):
+        map_disagreement(probes[1], true, mirror[:-1])
+
+
+def test_input_maps_are_scored_against_the_refined_maps(pair):
+    coll, shapes, probes = pair
+    meshes, bases = [s.mesh for s in shapes], [s.basis for s in shapes]
+    names = [m.name for m in meshes]
+    sizes = tuple(m.n_vertices for m in meshes)
+    edges = [(0, 1), (1, 0)]
+    swapped = _half_swapped(coll)
+    inputs = InputMaps(names, {(0, 1): swapped, (1, 0): coll.ground_truth(1, 0)}, sizes)
+    truth = InputMaps(names, {e: coll.ground_truth(*e) for e in edges}, sizes)
+    right = network_map_quality(meshes, bases, edges, truth, probes=probes)
+    assert not right.flagged.any()
+    report = input_map_quality(meshes, bases, inputs, truth, right, probes=probes)
+    # Against a right refinement the score is the distance from it: for the swapped map its
+    # distance from the truth, exactly what map_disagreement measures; zero for the other.
+    at = probes[0].points[probes[0].samples]
+    expected = map_disagreement(probes[1], swapped[at], coll.ground_truth(0, 1)[at])
+    np.testing.assert_allclose(report.score, [expected, 0.0])
+    np.testing.assert_allclose(report.disagreement, report.score)
+    np.testing.assert_array_equal(report.flagged, [True, False])
+    np.testing.assert_array_equal(report.shape_score, [expected / 2, expected / 2])
+    again = QualityReport.from_arrays(report.to_arrays())
+    np.testing.assert_array_equal(again.disagreement, report.disagreement)
+    # Half the refined maps flagged (one a mirror): none is a reference, every input map
+    # keeps its own score.
+    mirrored = InputMaps(
+        names, {e: coll.ground_truth(*e, mirrored=e == (0, 1)) for e in edges}, sizes
+    )
+    wrong = network_map_quality(meshes, bases, edges, mirrored, probes=probes)
+    np.testing.assert_array_equal(wrong.flagged, [True, False])
+    own = network_map_quality(meshes, bases, edges, inputs, probes=probes)
+    report = input_map_quality(meshes, bases, inputs, mirrored, wrong, probes=probes)
+    assert np.isnan(report.disagreement).all()
+    np.testing.assert_array_equal(report.score, own.score)
+
+
+def test_a_flagged_refined_map_is_no_reference(folders):
+    coll, _ = folders
+    shapes = prepare_shapes(coll.meshes, 30, n_samples=None, cache=False)
+    meshes, bases = [s.mesh for s in shapes], [s.basis for s in shapes]
+    names = [m.name for m in meshes]
+    sizes = tuple(m.n_vertices for m in meshes)
+    edges = [(i, j) for i in range(5) for j in range(5) if i != j]
+    inputs = InputMaps(names, {e: coll.ground_truth(*e) for e in edges}, sizes)
+    # One of the 20 refined maps mirrored: flagged, so its input map keeps its own score;
+    # the other 19 (and the two shapes of the mirrored one) are references.
+    refined = InputMaps(
+        names, {e: coll.ground_truth(*e, mirrored=e == (0, 1)) for e in edges}, sizes
+    )
+    report_refined = network_map_quality(meshes, bases, edges, refined)
+    np.testing.assert_array_equal(np.flatnonzero(report_refined.flagged), [0])
+    report = input_map_quality(meshes, bases, inputs, refined, report_refined)
+    own = network_map_quality(meshes, bases, edges, inputs)
+    assert np.isnan(report.disagreement[0]) and report.score[0] == own.score[0]
+    np.testing.assert_array_equal(report.disagreement[1:], 0.0)  # the same maps

@@ -23,7 +23,12 @@ from czo.cli.common import (
     parse_topology,
     progress_bar,
 )
-from czo.evaluation.quality import network_map_quality, network_probes, summary_lines
+from czo.evaluation.quality import (
+    input_map_quality,
+    network_map_quality,
+    network_probes,
+    summary_lines,
+)
 from czo.evaluation.summary import SUMMARY_VERTICES, network_consistency
 from czo.geometry.shape import prepare_shapes
 from czo.initial_maps.features import DEFAULT_K
@@ -181,13 +186,20 @@ def _sync(
     choice = result.params.get("method_choice")
     method = choice["method"] if choice else args.method
 
-    # Ground-truth-free quality of the input and refined maps on the input edges.
+    # Ground-truth-free quality of the refined maps on the input edges, and of the input
+    # maps against them.
     probes = network_probes(meshes, bases, range(len(meshes)), executor)
-    quality_in = network_map_quality(
-        meshes, bases, network.edges, InputMaps.from_network(network), probes=probes
-    )
     quality_out = network_map_quality(
         meshes, bases, network.edges, result, probes=probes, n_jobs=args.jobs
+    )
+    quality_in = input_map_quality(
+        meshes,
+        bases,
+        InputMaps.from_network(network),
+        result,
+        quality_out,
+        probes=probes,
+        n_jobs=args.jobs,
     )
     watch.lap("quality")
 

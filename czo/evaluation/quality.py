@@ -34,7 +34,11 @@ mesh size: :func:`map_quality_at` takes their images, :func:`map_quality` a dens
 They are combined into one **score**, an estimate of the map's mean error in units of
 ``sqrt(area)`` (:func:`score_from_measures`: a log-linear fit of the true error on the
 two-measure :func:`orientation_score` and the distortion, with a floor for mirrored maps),
-and a map is **flagged** when the score exceeds :data:`FLAG_SCORE`.  Per shape, the score
+and a map is **flagged** when the score exceeds :data:`FLAG_SCORE`.  The input maps of a
+refinement are scored against its result (:func:`input_map_quality`): where the refined map
+of an edge is not flagged, the input map's estimated error is its distance from the refined
+map (:func:`map_disagreement`), which ranks and flags wrong input maps far better than their
+own measures (docs/benchmarks.md, "Quality signal").  Per shape, the score
 is the median over the maps from and to it, so a shape whose maps are wrong against most
 others stands out even when every map agrees with the others (the "consistent but wrong"
 case).  Calibration and validation against ground truth (Spearman rank correlation with the
@@ -68,6 +72,8 @@ __all__ = [
     "quality_probe",
     "map_quality",
     "map_quality_at",
+    "map_disagreement",
+    "input_map_quality",
     "score_from_measures",
     "orientation_score",
     "network_map_quality",
@@ -283,6 +289,32 @@ def _distortion(probe_i: QualityProbe, probe_j: QualityProbe, images: np.ndarray
     return float(np.abs(d_i[near] - d_j[near]).mean(dtype=np.float64))
 
 
+def map_disagreement(probe_j: QualityProbe, images_a: np.ndarray, images_b: np.ndarray) -> float:
+    """Mean geodesic distance on ``S_j`` between the images of the same points under two maps
+    into ``S_j`` (units of ``sqrt(area)``), each image snapped to its nearest distortion
+    sample of ``S_j`` (as in :func:`map_quality_at`; exact distances would need a geodesic
+    solve per image).
+
+    Parameters
+    ----------
+    probe_j : :func:`quality_probe` of ``S_j``, with distances.
+    images_a, images_b : ``(p,)`` int, vertices of ``S_j``: the images of the same ``p``
+        points under the two maps.
+
+    Returns
+    -------
+    float, NaN when ``probe_j`` has no distances or ``p = 0``.
+    """
+    a = np.asarray(images_a)
+    b = np.asarray(images_b)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"images must be two (p,) arrays of one shape: {a.shape}, {b.shape}")
+    if probe_j.sample_distances is None or a.size == 0:
+        return float("nan")
+    near = probe_j.nearest_sample
+    return float(probe_j.sample_distances[near[a], near[b]].mean(dtype=np.float64))
+
+
 # orientation_score = 3 (reversal + 0.02) discrepancy: the scale is the least-squares fit (in
 # log error) over candidate and refined maps of FAUST_r test pairs made when it was designed
 # (session 3); it was the whole score until the distortion was added.
@@ -357,11 +389,16 @@ class QualityReport:
         The measures of :func:`map_quality` (distortion NaN in a report read from a result
         file written before it was measured).
     score : ndarray, shape (E,)
-        :func:`score_from_measures`: estimated mean error of each map.
+        Estimated mean error of each map: :func:`score_from_measures`, or where
+        ``disagreement`` is finite, that distance.
     shape_score : ndarray, shape (n,)
         Per shape, the median score of the measured maps from and to it (NaN if none).
     threshold : float
         Maps and shapes with a score above it are flagged.
+    disagreement : ndarray, shape (E,), or None
+        Input maps scored against a refinement (:func:`input_map_quality`): the distance of
+        each map from the refined one where that is a reference, NaN elsewhere; ``None`` for
+        maps scored by their own measures only.
     """
 
     edges: np.ndarray
@@ -371,6 +408,7 @@ class QualityReport:
     score: np.ndarray
     shape_score: np.ndarray
     threshold: float = FLAG_SCORE
+    disagreement: np.ndarray | None = None
 
     @property
     def flagged(self) -> np.ndarray:
@@ -402,7 +440,11 @@ class QualityReport:
             "quality_score": np.asarray(self.score, dtype=np.float64),
             "quality_shape_score": np.asarray(self.shape_score, dtype=np.float64),
             "quality_threshold": np.array(self.threshold, dtype=np.float64),
-        }
+        } | (
+            {}
+            if self.disagreement is None
+            else {"quality_disagreement": np.asarray(self.disagreement, dtype=np.float64)}
+        )
 
     @classmethod
     def from_arrays(cls, arrays) -> QualityReport:
@@ -426,6 +468,11 @@ class QualityReport:
             score=np.asarray(arrays["quality_score"], dtype=np.float64),
             shape_score=np.asarray(arrays["quality_shape_score"], dtype=np.float64),
             threshold=float(arrays["quality_threshold"]),
+            disagreement=(
+                np.asarray(arrays["quality_disagreement"], dtype=np.float64)
+                if "quality_disagreement" in arrays
+                else None
+            ),
         )
 
 
@@ -475,19 +522,127 @@ def network_map_quality(
         dtype=np.float64,
     ).reshape(-1, 3)
     score = score_from_measures(measures[:, 0], measures[:, 1], measures[:, 2])
-    per_shape: list[list[float]] = [[] for _ in meshes]
-    for (i, j), sc in zip(edges, score, strict=True):
-        per_shape[i].append(float(sc))
-        per_shape[j].append(float(sc))
-    shape_score = np.array([np.median(v) if v else np.nan for v in per_shape])
     return QualityReport(
         edges=np.array(edges, dtype=np.int64).reshape(-1, 2),
         reversal=measures[:, 0],
         discrepancy=measures[:, 1],
         distortion=measures[:, 2],
         score=score,
-        shape_score=shape_score,
+        shape_score=_shape_scores(edges, score, len(meshes)),
         threshold=threshold,
+    )
+
+
+def _shape_scores(edges: Sequence[tuple[int, int]], score: np.ndarray, n: int) -> np.ndarray:
+    """``(n,)``: per shape the median score of the edges from and to it (NaN if none)."""
+    per_shape: list[list[float]] = [[] for _ in range(n)]
+    for (i, j), sc in zip(edges, score, strict=True):
+        per_shape[int(i)].append(float(sc))
+        per_shape[int(j)].append(float(sc))
+    return np.array([np.median(v) if v else np.nan for v in per_shape])
+
+
+REFERENCE_MAX_FLAGGED = 0.25
+"""Largest fraction of flagged refined maps for which :func:`input_map_quality` takes the
+refined maps as a reference.  Where many are flagged, the unflagged ones are no safer: on
+SHREC'07 human (256 of 380 refined maps flagged) 60 of the 124 unflagged ones were wrong,
+and scoring the input maps against them flagged 11 of the 33 right ones (their own measures:
+4).  Not fitted: the refinements measured flag 0-3 % (FAUST_r, TOSCA_r) or 67-100 %
+(SHREC'07) of their maps (docs/benchmarks.md, "Quality signal")."""
+
+
+def _references(edges: Sequence[tuple[int, int]], score: np.ndarray, n: int, threshold: float):
+    """``(E,)`` bool: the refined maps (scores ``score`` on ``edges``) that
+    :func:`input_map_quality` takes as references: not flagged, neither shape flagged
+    (median over its edges), and at most :data:`REFERENCE_MAX_FLAGGED` of them flagged."""
+    score = np.asarray(score, dtype=np.float64)
+    flagged = score > threshold
+    if not len(score) or flagged.mean() > REFERENCE_MAX_FLAGGED:
+        return np.zeros(len(score), dtype=bool)
+    bad_shape = np.nan_to_num(_shape_scores(edges, score, n), nan=0.0) > threshold
+    return ~flagged & ~np.array([bad_shape[i] or bad_shape[j] for i, j in edges], dtype=bool)
+
+
+def _disagreements(
+    inputs: MapResult,
+    refined: MapResult,
+    probes: Sequence[QualityProbe] | Mapping[int, QualityProbe],
+    edges: Sequence[tuple[int, int]],
+    measured: np.ndarray,
+    n_jobs: int | None,
+) -> np.ndarray:
+    """``(E,)``: :func:`map_disagreement` of the two maps on the ``measured`` edges at the
+    distortion samples of the source's probe, NaN elsewhere."""
+    out = np.full(len(edges), np.nan)
+    for t in np.flatnonzero(measured):
+        i, j = (int(v) for v in edges[t])
+        at = probes[i].points[probes[i].samples]
+        a = inputs.p2p(i, j, vertices=at, n_jobs=n_jobs)
+        b = refined.p2p(i, j, vertices=at, n_jobs=n_jobs)
+        out[t] = map_disagreement(probes[j], a, b)
+    return out
+
+
+def input_map_quality(
+    meshes: Sequence[Mesh],
+    bases: Sequence[Basis],
+    inputs: MapResult,
+    refined: MapResult,
+    refined_report: QualityReport,
+    *,
+    probes: Sequence[QualityProbe] | None = None,
+    executor: Executor | Any | None = None,
+    n_jobs: int | None = None,
+) -> QualityReport:
+    """Quality of the input maps of a refinement, scored against its result.
+
+    Where the refined map of an edge is a reference, the input map's estimated error is its
+    distance from the refined map (:func:`map_disagreement` at the distortion samples of the
+    source); elsewhere it is the input map's own score (:func:`network_map_quality`).  A
+    refined map is a reference when ``refined_report`` flags neither it nor its two shapes,
+    and flags at most :data:`REFERENCE_MAX_FLAGGED` of the maps.  A right refined map is a
+    far better reference than a map's own measures: on FAUST_r's automatic maps the distance
+    ranks the true errors with Spearman 0.92 (own measures 0.88) and flags all 45 input maps
+    above 0.1 and none of the 217 below 0.05 (own: 33 and 0; docs/benchmarks.md, "Quality
+    signal").  Where a refined map is wrong but not flagged, the distance says how far the
+    refinement moved the input map, not whether either is right.
+
+    Parameters
+    ----------
+    meshes, bases : the ``n`` area-normalised shapes and their eigenbases.
+    inputs : the input maps (e.g. :class:`~czo.maps.result.InputMaps` of the network).
+    refined : the refinement's maps.
+    refined_report : :func:`network_map_quality` of ``refined``; its edges are measured.
+    probes : per shape :func:`quality_probe` (computed when ``None``).
+    executor, n_jobs : as in :func:`network_map_quality`.
+
+    Returns
+    -------
+    QualityReport
+        With ``disagreement`` set; its threshold is the refined report's.
+    """
+    edges = [(int(i), int(j)) for i, j in refined_report.edges]
+    if probes is None:
+        used = sorted({s for e in edges for s in e})
+        by_shape = dict(zip(used, network_probes(meshes, bases, used, executor), strict=True))
+        probes = [by_shape.get(s) for s in range(len(meshes))]
+    own = network_map_quality(
+        meshes,
+        bases,
+        edges,
+        inputs,
+        probes=probes,
+        threshold=refined_report.threshold,
+        n_jobs=n_jobs,
+    )
+    refs = _references(edges, refined_report.score, len(meshes), refined_report.threshold)
+    dis = _disagreements(inputs, refined, probes, edges, refs, n_jobs)
+    score = np.where(np.isnan(dis), own.score, dis)
+    return replace(
+        own,
+        score=score,
+        shape_score=_shape_scores(edges, score, len(meshes)),
+        disagreement=dis,
     )
 
 
@@ -518,6 +673,18 @@ def summary_lines(
         f"   (of {n_edges}; estimated error > {after.threshold:.2f}: reversed orientation, "
         "mismatched descriptors or distorted distances)"
     ]
+    if before.disagreement is not None:
+        n_ref = int(np.isfinite(before.disagreement).sum())
+        if n_ref:
+            lines.append(
+                f"  input maps: on {n_ref} of {n_edges} edges, where the refined map looks "
+                "right, the estimated error is the input map's distance from it"
+            )
+        elif after.flagged.mean() > REFERENCE_MAX_FLAGGED:
+            lines.append(
+                f"  input maps: scored by their own measures (over "
+                f"{REFERENCE_MAX_FLAGGED:.0%} of the refined maps are flagged: no reference)"
+            )
     if not after.flagged.any():
         if n_edges:
             t = int(np.argmax(after.score))
@@ -638,7 +805,11 @@ def benchmark_quality(
     -------
     method name -> :func:`validate_quality` of the pairs' scores against their mean true
     errors, with the lists ``pairs``, ``pair_scores``, ``pair_measures`` (reversal,
-    discrepancy and distortion of each pair) and ``pair_errors`` added.
+    discrepancy and distortion of each pair) and ``pair_errors`` added.  With
+    ``results["initial"]`` (the input maps), also ``"initial vs M"`` for every other method
+    ``M``: the input maps scored against ``M``'s as :func:`input_map_quality` does (the
+    references chosen from ``M``'s scores on the pairs), with ``pair_disagreements``
+    (``None`` where ``M``'s map is no reference).
     """
     used = sorted({s for per in errors.values() for (i, j), _ in per for s in (i, j)})
     probes = dict(zip(used, network_probes(meshes, bases, used, executor), strict=True))
@@ -658,6 +829,21 @@ def benchmark_quality(
             "pair_measures": measures.tolist(),
             "pair_errors": err.tolist(),
         }
+    if "initial" in out:
+        base = out["initial"]
+        pairs = [tuple(p) for p in base["pairs"]]
+        for m in [m for m in out if m != "initial"]:
+            if [tuple(p) for p in out[m]["pairs"]] != pairs:
+                continue
+            refs = _references(pairs, out[m]["pair_scores"], len(meshes), FLAG_SCORE)
+            dis = _disagreements(results["initial"], results[m], probes, pairs, refs, n_jobs)
+            score = np.where(np.isnan(dis), base["pair_scores"], dis)
+            out[f"initial vs {m}"] = {
+                **base,
+                **validate_quality(score, np.array(base["pair_errors"])),
+                "pair_scores": score.tolist(),
+                "pair_disagreements": [None if np.isnan(v) else float(v) for v in dis],
+            }
     return out
 
 
