@@ -36,9 +36,10 @@ They are combined into one **score**, an estimate of the map's mean error in uni
 two-measure :func:`orientation_score` and the distortion, with a floor for mirrored maps),
 and a map is **flagged** when the score exceeds :data:`FLAG_SCORE`.  The input maps of a
 refinement are scored against its result (:func:`input_map_quality`): where the refined map
-of an edge is not flagged, the input map's estimated error is its distance from the refined
-map (:func:`map_disagreement`), which ranks and flags wrong input maps far better than their
-own measures (docs/benchmarks.md, "Quality signal").  Per shape, the score
+of an edge is a reference (it and its shapes not flagged, few refined maps flagged), the
+input map's estimated error is its distance from the refined map (:func:`map_disagreement`),
+which ranks and flags wrong input maps far better than their own measures
+(docs/benchmarks.md, "Quality signal").  Per shape, the score
 is the median over the maps from and to it, so a shape whose maps are wrong against most
 others stands out even when every map agrees with the others (the "consistent but wrong"
 case).  Calibration and validation against ground truth (Spearman rank correlation with the
@@ -69,6 +70,7 @@ __all__ = [
     "QualityProbe",
     "QualityReport",
     "FLAG_SCORE",
+    "REFERENCE_MAX_FLAGGED",
     "quality_probe",
     "map_quality",
     "map_quality_at",
@@ -547,11 +549,13 @@ REFERENCE_MAX_FLAGGED = 0.25
 refined maps as a reference.  Where many are flagged, the unflagged ones are no safer: on
 SHREC'07 human (256 of 380 refined maps flagged) 60 of the 124 unflagged ones were wrong,
 and scoring the input maps against them flagged 11 of the 33 right ones (their own measures:
-4).  Not fitted: the refinements measured flag 0-3 % (FAUST_r, TOSCA_r) or 67-100 %
-(SHREC'07) of their maps (docs/benchmarks.md, "Quality signal")."""
+4).  Not fitted: the refinements measured flag 0-8 % (FAUST_r, the classes of TOSCA_r) or
+67-98 % (SHREC'07) of their maps (docs/benchmarks.md, "Quality signal")."""
 
 
-def _references(edges: Sequence[tuple[int, int]], score: np.ndarray, n: int, threshold: float):
+def _references(
+    edges: Sequence[tuple[int, int]], score: np.ndarray, n: int, threshold: float
+) -> np.ndarray:
     """``(E,)`` bool: the refined maps (scores ``score`` on ``edges``) that
     :func:`input_map_quality` takes as references: not flagged, neither shape flagged
     (median over its edges), and at most :data:`REFERENCE_MAX_FLAGGED` of them flagged."""
@@ -680,7 +684,7 @@ def summary_lines(
                 f"  input maps: on {n_ref} of {n_edges} edges, where the refined map looks "
                 "right, the estimated error is the input map's distance from it"
             )
-        elif after.flagged.mean() > REFERENCE_MAX_FLAGGED:
+        elif n_edges and after.flagged.mean() > REFERENCE_MAX_FLAGGED:
             lines.append(
                 f"  input maps: scored by their own measures (over "
                 f"{REFERENCE_MAX_FLAGGED:.0%} of the refined maps are flagged: no reference)"
