@@ -718,7 +718,8 @@ def summary_lines(
     i, j = worst[0]
     lines.append(
         f"  look at them (czo show {result_path} {names[i]} {names[j]} --png FILE); if they are "
-        "wrong, give 3-5 landmarks per shape (--landmarks DIR)"
+        "wrong, give 3-5 landmarks per shape (--landmarks DIR), at least on the shapes named "
+        "(with --auto the shapes without a landmark file keep automatic maps)"
     )
     return lines
 
