@@ -516,9 +516,7 @@ def network_map_quality(
     """
     edges = [(int(i), int(j)) for i, j in edges]
     if probes is None:
-        used = sorted({s for e in edges for s in e})
-        by_shape = dict(zip(used, network_probes(meshes, bases, used, executor), strict=True))
-        probes = [by_shape.get(s) for s in range(len(meshes))]
+        probes = _edge_probes(meshes, bases, edges, executor)
     measures = np.array(
         [_measure(result, probes[i], probes[j], i, j, n_jobs) for i, j in edges],
         dtype=np.float64,
@@ -533,6 +531,24 @@ def network_map_quality(
         shape_score=_shape_scores(edges, score, len(meshes)),
         threshold=threshold,
     )
+
+
+def _edge_probes(
+    meshes: Sequence[Mesh],
+    bases: Sequence[Basis],
+    edges: Sequence[tuple[int, int]],
+    executor: Executor | Any | None,
+) -> list[QualityProbe | None]:
+    """Per shape its :func:`quality_probe` if an edge touches it, else ``None``."""
+    used = sorted({s for e in edges for s in e})
+    by_shape = dict(zip(used, network_probes(meshes, bases, used, executor), strict=True))
+    return [by_shape.get(s) for s in range(len(meshes))]
+
+
+def _too_many_flagged(flagged: np.ndarray) -> bool:
+    """Whether the refined maps ``flagged (E,)`` are no reference at all (none, or more than
+    :data:`REFERENCE_MAX_FLAGGED` of them flagged): :func:`input_map_quality`."""
+    return not len(flagged) or float(np.mean(flagged)) > REFERENCE_MAX_FLAGGED
 
 
 def _shape_scores(edges: Sequence[tuple[int, int]], score: np.ndarray, n: int) -> np.ndarray:
@@ -561,7 +577,7 @@ def _references(
     (median over its edges), and at most :data:`REFERENCE_MAX_FLAGGED` of them flagged."""
     score = np.asarray(score, dtype=np.float64)
     flagged = score > threshold
-    if not len(score) or flagged.mean() > REFERENCE_MAX_FLAGGED:
+    if _too_many_flagged(flagged):
         return np.zeros(len(score), dtype=bool)
     bad_shape = np.nan_to_num(_shape_scores(edges, score, n), nan=0.0) > threshold
     return ~flagged & ~np.array([bad_shape[i] or bad_shape[j] for i, j in edges], dtype=bool)
@@ -627,9 +643,7 @@ def input_map_quality(
     """
     edges = [(int(i), int(j)) for i, j in refined_report.edges]
     if probes is None:
-        used = sorted({s for e in edges for s in e})
-        by_shape = dict(zip(used, network_probes(meshes, bases, used, executor), strict=True))
-        probes = [by_shape.get(s) for s in range(len(meshes))]
+        probes = _edge_probes(meshes, bases, edges, executor)
     own = network_map_quality(
         meshes,
         bases,
@@ -684,7 +698,7 @@ def summary_lines(
                 f"  input maps: on {n_ref} of {n_edges} edges, where the refined map looks "
                 "right, the estimated error is the input map's distance from it"
             )
-        elif n_edges and after.flagged.mean() > REFERENCE_MAX_FLAGGED:
+        elif n_edges and _too_many_flagged(after.flagged):
             lines.append(
                 f"  input maps: scored by their own measures (over "
                 f"{REFERENCE_MAX_FLAGGED:.0%} of the refined maps are flagged: no reference)"
