@@ -18,7 +18,9 @@
   :meth:`czo.sync.consistent.CZOResult.p2p`), default ``None`` = all cores for a large
   search; code that runs as a task passes 1.
 
-The command line's ``--jobs N`` sets both: a pool of ``N`` threads and ``n_jobs=N``.
+The command line's ``--jobs N`` sets both: a pool of ``N`` threads and ``n_jobs=N``; the
+pool's size also bounds the threads of work that runs outside the tasks, such as CZO's
+latent solve (:func:`pool_threads`).
 
 Two ways to run tasks: :func:`run_tasks` (``fn(item)`` for every item, in order) and a
 :class:`Runner` (:func:`runner_for`), a task graph whose arguments may be handles to data
@@ -46,7 +48,7 @@ __all__ = [
     "iter_tasks",
     "run_tasks",
 ]
-__all__ += ["iter_in_processes", "process_count", "n_cores", "blas_threads"]
+__all__ += ["iter_in_processes", "process_count", "pool_threads", "n_cores", "blas_threads"]
 
 _controller: ThreadpoolController | None = None
 
@@ -202,14 +204,21 @@ def process_count(executor: Executor | Any | None, n_tasks: int) -> int:
     count of a :class:`~concurrent.futures.ThreadPoolExecutor` (``--jobs N``: its threads
     would run such tasks one after the other), 0 for any other executor or a Dask client
     (they place tasks themselves); at most ``n_tasks``, and 0 where that is below 2."""
-    if executor is None:
-        workers = n_cores()
-    elif isinstance(executor, ThreadPoolExecutor):
-        workers = executor._max_workers  # the pool's size (no public accessor)
-    else:
+    if executor is not None and not isinstance(executor, ThreadPoolExecutor):
         return 0
-    workers = min(workers, n_tasks)
+    workers = min(pool_threads(executor), n_tasks)
     return workers if workers >= 2 else 0
+
+
+def pool_threads(executor: Executor | Any | None) -> int:
+    """Threads that work outside the tasks may use here, given the executor a caller was
+    handed (a latent solve, which runs in the calling process): the thread count of a
+    :class:`~concurrent.futures.ThreadPoolExecutor` (``--jobs N``), else :func:`n_cores`
+    (the default pool's size; a Dask client or another executor runs its tasks elsewhere,
+    so the calling process has the cores)."""
+    if isinstance(executor, ThreadPoolExecutor):
+        return executor._max_workers  # the pool's size (no public accessor)
+    return n_cores()
 
 
 def iter_in_processes(

@@ -1,12 +1,16 @@
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 
+import czo.sync.consistent as consistent_module
 from czo.baselines import ICSM, FunctionalMapNetwork
 from czo.datasets.synthetic import make_collection
 from czo.evaluation.metrics import bijectivity_error, cycle_error
 from czo.geometry.shape import Shape, prepare_shapes
 from czo.maps.convert import fmap_from_p2p, pinv_mass
 from czo.maps.network import MapNetwork
+from czo.parallel import n_cores
 from czo.sync.consistent import ConsistentZoomOut, pairwise_czo, symmetrize
 from czo.sync.zoomout import zoomout
 from tests.conftest import mean_error
@@ -273,6 +277,34 @@ def test_hybrid_truncation_is_canonical_then_consistent_at_the_last_two(
         assert seen == list(zip((20, 25, 30, 35, 35), expected, strict=True))
     with pytest.raises(ValueError, match="latent_truncation"):
         ConsistentZoomOut(latent_truncation="first")
+
+
+def test_a_smaller_pool_bounds_the_latent_threads_and_keeps_the_bits(
+    collection, refined, monkeypatch
+):
+    # --jobs 1 (a one-thread pool): the iterative latent solves get one thread, the two
+    # readings run in turn, and the maps are those of the default pool to the last bit.
+    _, shapes = collection
+    net = MapNetwork.from_shapes(shapes, refined[0])
+    schedule = dict(k_init=20, k_final=30, step=5, final_iterations=1, dense_max=0)
+    threads = []
+    inner = consistent_module.latent_eigenvectors
+
+    def spy(*args, **kwargs):
+        threads.append(kwargs["n_threads"])
+        return inner(*args, **kwargs)
+
+    monkeypatch.setattr(consistent_module, "latent_eigenvectors", spy)
+    default = ConsistentZoomOut(**schedule).fit(shapes, net)
+    cores = n_cores()
+    assert threads and set(threads) <= {cores, max(1, cores // 2)}
+    threads.clear()
+    with ThreadPoolExecutor(1) as pool:
+        alone = ConsistentZoomOut(executor=pool, **schedule).fit(shapes, net)
+    assert threads and set(threads) == {1}
+    assert alone.params["selected_truncation"] == default.params["selected_truncation"]
+    for Ya, Yb in zip(alone.cclb, default.cclb, strict=True):
+        np.testing.assert_array_equal(Ya, Yb)
 
 
 def spy_truncations(monkeypatch) -> list[tuple[int, bool]]:

@@ -46,7 +46,7 @@ from czo.geometry.shape import Shape, mesh_patches
 from czo.maps.knn import Patches, mutual_nearest_neighbors, nearest_neighbors_pruned
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.memory import keep_freed_memory
-from czo.parallel import Runner, blas_threads, n_cores, run_tasks, runner_for
+from czo.parallel import Runner, blas_threads, pool_threads, run_tasks, runner_for
 from czo.sync.encode import (
     SampledBasis,
     SampleFactor,
@@ -371,8 +371,10 @@ class ConsistentZoomOut:
         # 9500, float32: 2.6 s on one, 2.9 s on two), so each takes its share of the cores;
         # their per-edge tasks share the runner.  The dense solver holds the GIL: there the
         # readings run in turn (side by side, camel_gallop took 5-8 % longer).  The maps are
-        # the same either way (latent_eigenvectors' n_threads).
-        latent_threads = max(1, n_cores() // len(runs))
+        # the same either way (latent_eigenvectors' n_threads).  The threads are the
+        # executor's (--jobs N), so that a smaller pool also bounds the latent step.
+        budget = pool_threads(self.executor)
+        latent_threads = max(1, budget // len(runs))
         both_wall = 0.0  # wall time of the iterations with both readings
 
         def advance(r: _Run, t: int, maps: bool, threads: int | None) -> None:
@@ -390,11 +392,11 @@ class ConsistentZoomOut:
                 compare = n > 1 and t == compare_at
                 maps = t + 1 < len(ks) and not compare
                 started = time.perf_counter()
-                if n > 1 and not solved_densely(len(shapes), k, self.dense_max):
+                if 1 < n <= budget and not solved_densely(len(shapes), k, self.dense_max):
                     list(sides.map(advance, runs, [t] * n, [maps] * n, [latent_threads] * n))
                 else:
                     for r in runs:
-                        advance(r, t, maps, None)
+                        advance(r, t, maps, budget)
                 if n > 1:
                     both_wall += time.perf_counter() - started
                 if compare:
