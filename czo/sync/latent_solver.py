@@ -481,7 +481,11 @@ class TwoLevelPreconditioner:
         # keeps the coarse factor defined without changing what it amplifies.
         Ac[np.diag_indices_from(Ac)] += 1e-8 * op.scale
         with blas_threads(1):  # as the solves with it (__call__)
-            self.factor = sla.cho_factor(Ac, lower=False, overwrite_a=True, check_finite=False)
+            U, lower = sla.cho_factor(Ac, lower=False, overwrite_a=True, check_finite=False)
+        # Factorised in float64, solved with in the operator's dtype: a float32 coarse solve
+        # takes half the time (1000 shapes, 3300 coarse unknowns, 99 columns: 28 against
+        # 55 ms), with the same iterations and subspace to 4e-12 (docs/benchmarks.md).
+        self.factor = (U.astype(op.dtype, copy=False), lower)
 
     def transported(self, columns: np.ndarray) -> np.ndarray:
         """Columns ``columns`` of the identity carried from the root of the spanning tree to
@@ -498,7 +502,7 @@ class TwoLevelPreconditioner:
         out = np.empty_like(R3)
         rows = self.op.rows
         rows.map(lambda lo, hi: np.matmul(self.dinv[lo:hi], R3[lo:hi], out=out[lo:hi]))
-        r = np.empty((nc, k, a))
+        r = np.empty((nc, k, a), dtype=out.dtype)
 
         def restrict(lo: int, hi: int) -> None:
             for c in range(lo, hi):
@@ -513,7 +517,7 @@ class TwoLevelPreconditioner:
         # hold the GIL, so one solve per Python thread would not run side by side.
         with blas_threads(1):
             z = sla.cho_solve(self.factor, r.reshape(nc * k, a), check_finite=False)
-        z3 = z.reshape(nc, k, a).astype(out.dtype)
+        z3 = z.reshape(nc, k, a)
 
         def prolong(lo: int, hi: int) -> None:
             for c in range(lo, hi):
