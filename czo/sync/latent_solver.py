@@ -36,6 +36,7 @@ coarse matrix are built one tree level / one batch of blocks at a time.
 
 from __future__ import annotations
 
+import threading
 import warnings
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
@@ -501,7 +502,6 @@ class TwoLevelPreconditioner:
         a = R3.shape[2]
         out = np.empty_like(R3)
         rows = self.op.rows
-        rows.map(lambda lo, hi: np.matmul(self.dinv[lo:hi], R3[lo:hi], out=out[lo:hi]))
         r = np.empty((nc, k, a), dtype=out.dtype)
 
         def restrict(lo: int, hi: int) -> None:
@@ -510,14 +510,34 @@ class TwoLevelPreconditioner:
                 r[c] = self._T_stack[c].T @ R3[idx].reshape(-1, a)
 
         self._by_cluster.map(restrict)
+
+        def local() -> None:  # D^-1 R, every block on one thread (the same bits)
+            np.matmul(self.dinv, R3, out=out)
+
         # On one BLAS thread: OpenBLAS's Cholesky factor and solves change with its thread
         # count, and the result must not depend on the solver's threads (two BLAS threads
         # were no faster for the factor, 0.66 s at 4000 coarse unknowns; a 1000-shape solve
         # took 19.2 and 21.6 s with one, 19.8 and 18.9 s with two).  SciPy's LAPACK wrappers
-        # hold the GIL, so one solve per Python thread would not run side by side.
+        # hold the GIL, so one solve per Python thread would not run side by side; D^-1 R
+        # runs beside it on another thread, which must be inside np.matmul (GIL released)
+        # before the solve takes the GIL, hence the event.
+        if rows.pool is None:
+            local()
+            done = None
+        else:
+            started = threading.Event()
+
+            def beside() -> None:
+                started.set()
+                local()
+
+            done = rows.pool.submit(beside)
+            started.wait()
         with blas_threads(1):
             z = sla.cho_solve(self.factor, r.reshape(nc * k, a), check_finite=False)
         z3 = z.reshape(nc, k, a)
+        if done is not None:
+            done.result()
 
         def prolong(lo: int, hi: int) -> None:
             for c in range(lo, hi):
