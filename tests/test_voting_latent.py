@@ -21,6 +21,7 @@ from czo.sync.latent_solver import (
     RowBlocks,
     TwoLevelPreconditioner,
     lobpcg_smallest,
+    polar_factors,
     tree_clusters,
 )
 from czo.sync.voting import three_cycles, voting_weights
@@ -241,6 +242,26 @@ def test_coarse_matrix_is_the_galerkin_product_and_its_size_follows_the_share():
 def _polar(A):
     U, _, Vt = np.linalg.svd(A)
     return U @ Vt
+
+
+def test_polar_factors_match_the_svd_and_take_it_for_ill_conditioned_maps():
+    rng = np.random.default_rng(3)
+    k = 20
+    well = rng.standard_normal((5, k, k)) + 3 * np.eye(k)
+    U, s, Vt = np.linalg.svd(rng.standard_normal((k, k)))
+    s[-1] = 1e-6 * s[0]  # cond 1e6: A^T A would lose the last direction
+    ill = (U * s) @ Vt
+    rank = rng.standard_normal((k, 5)) @ rng.standard_normal((5, k))  # rank 5 of 20
+    A = np.concatenate([well, [ill, rank, np.zeros((k, k))]])
+    P = polar_factors(A)
+    for a in range(len(well) + 1):  # full rank: the one orthogonal polar factor
+        np.testing.assert_allclose(P[a] @ P[a].T, np.eye(k), atol=1e-9)
+        np.testing.assert_allclose(P[a], _polar(A[a]), atol=1e-9)
+    for a in (len(well) + 1, len(well) + 2):  # rank-deficient: the SVD's factor, as before
+        np.testing.assert_array_equal(P[a], _polar(A[a]))
+    # The part of the polar decomposition that is unique: A = P H with H = (A^T A)^(1/2).
+    H = P[len(well) + 1].T @ rank
+    np.testing.assert_allclose(P[len(well) + 1] @ H, rank, atol=1e-9)
 
 
 @pytest.mark.parametrize("chunk", [4, 1024])
