@@ -180,14 +180,21 @@ def latent_eigenvectors(
         # Start: the previous solution's vectors, extra ones included (zero rows for the new
         # dimensions), then unit vectors of the dimensions no start vector covers carried
         # along the spanning tree (the latent functions of a consistent network), then random.
-        X0 = np.random.default_rng(0).standard_normal((n_shapes, k, p))
         k0 = q = 0
         if start is not None and start.vectors.shape[0] == n_shapes:
             k0 = min(start.vectors.shape[1], k)
             q = min(start.vectors.shape[2], p - min(m, k - k0))
+        new = np.arange(k0, k)[: max(m - q, min(m, k - k0))]
+        # The random columns are drawn for the whole block, so that they do not depend on
+        # the start; when the start and the transports fill it, none are drawn (0.1-0.2 s
+        # at 1000 shapes, k = 100).
+        if q + len(new) < p:
+            X0 = np.random.default_rng(0).standard_normal((n_shapes, k, p))
+        else:
+            X0 = np.empty((n_shapes, k, p))
+        if q:
             X0[:, :, :q] = 0.0
             X0[:, :k0, :q] = start.vectors[:, :k0, :q]
-        new = np.arange(k0, k)[: max(m - q, min(m, k - k0))]
         X0[:, :, q : q + len(new)] = precond.transported(new)
         rows = RowBlocks(k * shape_bounds, pool)
         X0 = X0.reshape(N, p).astype(dtype, copy=False)
