@@ -555,8 +555,9 @@ class TwoLevelPreconditioner:
             started = threading.Event()
 
             def beside() -> None:
-                started.set()
-                local()
+                with blas_threads(1):  # as the row blocks' work (RowBlocks.map)
+                    started.set()
+                    local()
 
             done = rows.pool.submit(beside)
             started.wait()
