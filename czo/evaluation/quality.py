@@ -586,7 +586,7 @@ def _references(
 def _disagreements(
     inputs: MapResult,
     refined: MapResult,
-    probes: Sequence[QualityProbe] | Mapping[int, QualityProbe],
+    probes: Sequence[QualityProbe | None],
     edges: Sequence[tuple[int, int]],
     measured: np.ndarray,
     n_jobs: int | None,
@@ -830,8 +830,7 @@ def benchmark_quality(
     references chosen from ``M``'s scores on the pairs), with ``pair_disagreements``
     (``None`` where ``M``'s map is no reference).
     """
-    used = sorted({s for per in errors.values() for (i, j), _ in per for s in (i, j)})
-    probes = dict(zip(used, network_probes(meshes, bases, used, executor), strict=True))
+    probes = _edge_probes(meshes, bases, [e for per in errors.values() for e, _ in per], executor)
     out = {}
     for m, per in errors.items():
         if not per:
