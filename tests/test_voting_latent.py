@@ -1,3 +1,4 @@
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -336,6 +337,32 @@ def test_lobpcg_locks_converged_columns_and_returns_them_in_order():
     assert (residual <= tol).all()
     np.testing.assert_allclose(X.T @ X, np.eye(m + 4), atol=1e-10)
     assert 0 < its < 300
+
+
+def test_lobpcg_converges_a_column_that_locked_residuals_point_at():
+    # The start's first five columns are eigenvectors q_1..q_5 tilted towards q_7, each with
+    # a residual of 0.8 tol along q_7: converged, so locked at once.  Their residuals then
+    # sum to 1.8 tol in the residual of the column converging to q_7, a part no direction
+    # orthogonal to them can reduce (counted in, the solve ran 300 iterations and warned).
+    # The column converges in the locked columns' complement, and the last Rayleigh-Ritz
+    # step over the whole block leaves every wanted residual below tol.
+    N, m, tol = 300, 8, 1e-6
+    d = np.concatenate([np.arange(1.0, 6.0), [7.0, 8.0, 9.0], np.linspace(12, 50, N - 8)])
+    Q = ortho_group.rvs(N, random_state=3)
+    A = (Q * d) @ Q.T
+    eps = 0.8 * tol / (d[6] - d[:5])
+    tilted = Q[:, :5] * np.cos(eps) + np.outer(Q[:, 6], np.sin(eps))
+    X0 = np.hstack([tilted, np.random.default_rng(0).standard_normal((N, 7))])
+    rows = RowBlocks(np.array([0, N]), None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        vals, X, its = lobpcg_smallest(
+            lambda Y: A @ Y, X0, m, lambda R: np.linalg.solve(A, R), rows, tol=tol
+        )
+    assert its < 50
+    np.testing.assert_allclose(vals[:m], d[:m], rtol=1e-10)
+    residual = np.linalg.norm(A @ X[:, :m] - X[:, :m] * vals[:m], axis=0)
+    assert (residual <= tol).all()
 
 
 def test_canonicalisation_diagonalises_E_and_cclb_truncates():

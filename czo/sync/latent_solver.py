@@ -621,8 +621,10 @@ def lobpcg_smallest(
     front of ``X``: new search directions are still made orthogonal to them, but the
     Rayleigh-Ritz problem and its products cover only the unlocked columns, ``P`` and ``H``,
     so an iteration's dense work shrinks with the columns still active (hard locking,
-    Knyazev et al. 2007, BLOPEX).  The coupling left out, ``L^T A H = R_L^T H`` for locked
-    ``L`` with residuals ``R_L``, is below ``tol``.
+    Knyazev et al. 2007, BLOPEX).  The coupling left out, ``L^T A x = R_L^T x`` for locked
+    ``L`` with residuals ``R_L``, is why an unlocked column is tested on its residual in the
+    complement of ``L`` (the part along ``L`` cannot be reduced by directions orthogonal to
+    it), and why the solve ends with a Rayleigh-Ritz step over the whole block.
     """
     X = rows.orthonormalize(X0)
     if X.shape[1] < m:
@@ -643,6 +645,13 @@ def lobpcg_smallest(
     for it in range(maxiter):
         u = p - nl
         norms = _residuals(rows, S[:, nl:p], AS[:, nl:p], theta, R[:, :u])
+        if nl:
+            # The residual in the locked columns' complement, the one this iteration can
+            # reduce: its part along them, L L^T A x = L R_L^T x, stays (below tol for each
+            # locked column), and counted in, it kept a FAUST_r column above tol for 154
+            # iterations.  The final Rayleigh-Ritz step removes it.
+            rows.project_out(R[:, :u], S[:, :nl])
+            norms = rows.column_norms(R[:, :u])
         active = norms > tol
         values = np.concatenate([theta_locked, theta])
         order = np.argsort(values, kind="stable")
@@ -716,11 +725,12 @@ def lobpcg_smallest(
             RuntimeWarning,
             stacklevel=2,
         )
-    values = np.concatenate([theta_locked, theta])
-    order = np.argsort(values, kind="stable")
-    X = np.empty((N, p), dtype=S.dtype)
-    rows.map(lambda lo, hi: np.take(S[lo:hi, :p], order, axis=1, out=X[lo:hi]))
-    return values[order], X, it
+    if nl:
+        # A last Rayleigh-Ritz step on the whole block, locked columns included: the Ritz
+        # pairs of span X, in ascending order, as without locking.
+        theta, V = np.linalg.eigh(_sym(rows.gram(S[:, :p], AS[:, :p])))
+        rows.transform(S[:, :p], V)
+    return theta, np.ascontiguousarray(S[:, :p]), it
 
 
 def _unresolvable(theta: np.ndarray, m: int, tol: float) -> np.ndarray:
