@@ -311,41 +311,13 @@ def test_lobpcg_stops_at_a_cluster_that_the_cut_splits():
     assert np.linalg.norm(plane.T @ X[:, m - 1]) > 1 - 1e-9
 
 
-def test_lobpcg_locks_converged_columns_and_returns_them_in_order():
-    # The four smallest eigenvalues converge first; locked, they leave the Rayleigh-Ritz
-    # problem.  Without locking its coefficient matrices keep all p = m + 4 columns of the
-    # block plus at least the 4 extra columns' new directions (22 rows at the least here).
-    # Every wanted pair still meets tol against the matrix itself, in ascending order.
-    N, m, tol = 500, 8, 1e-8
-    d = np.concatenate([[0.01, 0.02, 0.05, 0.1], [2.0, 2.1, 2.2, 2.3], np.linspace(3, 40, N - m)])
-    Q = ortho_group.rvs(N, random_state=1)
-    A = (Q * d) @ Q.T
-    widths: list[int] = []
-
-    class Recording(RowBlocks):
-        def transform(self, S, C):
-            widths.append(C.shape[0])
-            super().transform(S, C)
-
-    rows = Recording(np.array([0, 200, N]), None)
-    X0 = np.random.default_rng(2).standard_normal((N, m + 4))
-    vals, X, its = lobpcg_smallest(lambda Y: A @ Y, X0, m, lambda R: R, rows, tol=tol)
-    assert min(widths[2:]) < (m + 4) + 4  # the first two: the start's Rayleigh-Ritz
-    assert np.all(np.diff(vals) >= 0)
-    np.testing.assert_allclose(vals[:m], d[:m], rtol=1e-9, atol=1e-12)
-    residual = np.linalg.norm(A @ X[:, :m] - X[:, :m] * vals[:m], axis=0)
-    assert (residual <= tol).all()
-    np.testing.assert_allclose(X.T @ X, np.eye(m + 4), atol=1e-10)
-    assert 0 < its < 300
-
-
-def test_lobpcg_converges_a_column_that_locked_residuals_point_at():
+def test_lobpcg_converges_a_column_that_converged_residuals_point_at():
     # The start's first five columns are eigenvectors q_1..q_5 tilted towards q_7, each with
-    # a residual of 0.8 tol along q_7: converged, so locked at once.  Their residuals then
-    # sum to 1.8 tol in the residual of the column converging to q_7, a part no direction
-    # orthogonal to them can reduce (counted in, the solve ran 300 iterations and warned).
-    # The column converges in the locked columns' complement, and the last Rayleigh-Ritz
-    # step over the whole block leaves every wanted residual below tol.
+    # a residual of 0.8 tol along q_7: converged at once.  Their residuals sum to 1.8 tol in
+    # the residual of the column converging to q_7, a part that directions orthogonal to
+    # them cannot reduce: a solver that locked them out of the Rayleigh-Ritz problem (hard
+    # locking, docs/benchmarks.md, session 17) ran 300 iterations and warned.  Kept in it,
+    # every wanted residual ends below tol.
     N, m, tol = 300, 8, 1e-6
     d = np.concatenate([np.arange(1.0, 6.0), [7.0, 8.0, 9.0], np.linspace(12, 50, N - 8)])
     Q = ortho_group.rvs(N, random_state=3)

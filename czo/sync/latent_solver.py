@@ -598,9 +598,8 @@ def lobpcg_smallest(
     m : eigenpairs that must converge.
     precond : ``R -> M R``, ``M`` symmetric positive definite, ideally close to ``A^-1``.
     rows : the row blocks the dense work is split over.
-    tol : a column is converged when ``||A x - theta x|| <= tol``; converged columns are
-        locked (kept as they are, out of the Rayleigh-Ritz problem; see Notes).  The solve
-        stops when each of the first ``m``
+    tol : a column is converged when ``||A x - theta x|| <= tol``; converged columns get no
+        new search direction (soft locking).  The solve stops when each of the first ``m``
         is converged or cannot be told from the first unwanted one: a wanted Ritz value
         within ``tol`` of ``theta_m`` (0-based) belongs to a cluster that the cut at ``m``
         splits, where no residual of that size picks one vector (on a 300-shape generated
@@ -617,14 +616,7 @@ def lobpcg_smallest(
     The basis ``S = [X | P | H]`` and its image ``A S`` live in two ``(N, 3 p)``
     workspaces: the Rayleigh-Ritz update of ``X`` and ``P`` (and of ``A X``, ``A P``) is one
     in-place product with the coefficient matrix, and the Gram matrix needs only
-    ``S^T (A H)``, the rest being known in coefficient space.  Locked columns stay at the
-    front of ``X``: new search directions are still made orthogonal to them, but the
-    Rayleigh-Ritz problem and its products cover only the unlocked columns, ``P`` and ``H``,
-    so an iteration's dense work shrinks with the columns still active (hard locking,
-    Knyazev et al. 2007, BLOPEX).  The coupling left out, ``L^T A x = R_L^T x`` for locked
-    ``L`` with residuals ``R_L``, is why an unlocked column is tested on its residual in the
-    complement of ``L`` (the part along ``L`` cannot be reduced by directions orthogonal to
-    it), and why the solve ends with a Rayleigh-Ritz step over the whole block.
+    ``S^T (A H)``, the rest being known in coefficient space.
     """
     X = rows.orthonormalize(X0)
     if X.shape[1] < m:
@@ -638,27 +630,14 @@ def lobpcg_smallest(
     rows.transform(S, V)
     rows.transform(AS, V)
     R = np.empty((N, p), dtype=S.dtype)
-    nl = q = 0  # locked columns S[:, :nl]; unlocked S[:, nl:p]; P = S[:, p : p + q]
-    theta_locked = np.zeros(0)
+    q = 0  # columns of P = S[:, p : p + q]
     XAP, PAP = np.zeros((p, 0)), np.zeros((0, 0))
-    stop, pending = None, np.ones(m, dtype=bool)
     for it in range(maxiter):
-        u = p - nl
-        norms = _residuals(rows, S[:, nl:p], AS[:, nl:p], theta, R[:, :u])
-        if nl:
-            # The residual in the locked columns' complement, the one this iteration can
-            # reduce: its part along them, L L^T A x = L R_L^T x, stays (below tol for each
-            # locked column), and counted in, it kept a FAUST_r column above tol for 154
-            # iterations.  The final Rayleigh-Ritz step removes it.
-            rows.project_out(R[:, :u], S[:, :nl])
-            norms = rows.column_norms(R[:, :u])
+        norms = _residuals(rows, S[:, :p], AS[:, :p], theta, R)
         active = norms > tol
-        values = np.concatenate([theta_locked, theta])
-        order = np.argsort(values, kind="stable")
-        pending = np.concatenate([np.zeros(nl, dtype=bool), active])[order[:m]]
-        if not (pending & ~_unresolvable(values[order], m, tol)).any():
-            break
-        H = np.ascontiguousarray(precond(R[:, :u] if active.all() else R[:, :u][:, active]))
+        if not (active[:m] & ~_unresolvable(theta, m, tol)).any():
+            return theta, np.ascontiguousarray(S[:, :p]), it
+        H = np.ascontiguousarray(precond(R if active.all() else R[:, active]))
         before = rows.column_norms(H)
         for _ in range(2):
             rows.project_out(H, S[:, : p + q])
@@ -679,57 +658,36 @@ def lobpcg_smallest(
         del H
         c = p + q + a
         rows.copy(AS[:, p + q : c], op(S[:, p + q : c]))
-        # Rayleigh-Ritz on [unlocked X | P | H] (coordinates 0..c-nl of S[:, nl:c]).
-        SAH = rows.gram(S[:, nl:c], AS[:, p + q : c])
-        G = np.zeros((c - nl, c - nl))
-        G[:u, :u] = np.diag(theta)
-        G[:u, u : u + q], G[u : u + q, u : u + q] = XAP, PAP
-        G[:, u + q :] = SAH
+        SAH = rows.gram(S[:, :c], AS[:, p + q : c])
+        G = np.zeros((c, c))
+        G[:p, :p] = np.diag(theta)
+        G[:p, p : p + q], G[p : p + q, p : p + q] = XAP, PAP
+        G[:, p + q :] = SAH
         G = _sym(np.triu(G) + np.triu(G, 1).T)
-        # Converged columns are locked (hard locking): kept as they are, out of the
-        # Rayleigh-Ritz problem and the products with its coefficients, which then shrink
-        # with the columns still active (docs/benchmarks.md, "Latent solver, session 17").
-        # The coupling they leave out, L^T A H = R_L^T H, is below tol.
-        done = np.flatnonzero(~active)
-        keep = np.r_[np.flatnonzero(active), u : c - nl]
-        Gk = G[np.ix_(keep, keep)]
-        vals, V = np.linalg.eigh(Gk)
-        r = u - len(done)
-        theta_locked = np.concatenate([theta_locked, theta[done]])
-        theta, V1 = vals[:r], V[:, :r]
-        # Next directions: the new Ritz vectors' part outside the old X, orthonormalised
-        # against them in coefficient space (Hetmaniuk & Lehoucq), so [X, P] stays
-        # orthonormal.
-        Z = V1.copy()
-        Z[:r] = 0.0
+        vals, V = np.linalg.eigh(G)
+        theta, V1 = vals[:p], V[:, :p]
+        # Next directions, for the columns still active: the new Ritz vectors' part outside
+        # the old X, orthonormalised against them in coefficient space (Hetmaniuk & Lehoucq),
+        # so [X, P] stays orthonormal.
+        Z = V1[:, active].copy()
+        Z[:p] = 0.0
         for _ in range(2):
             Z -= V1 @ (V1.T @ Z)
         U, s, _ = np.linalg.svd(Z, full_matrices=False)
         Z = U[:, s > 1e-10 * max(s.max(), np.finfo(float).tiny)]
-        XAP, PAP = V1.T @ Gk @ Z, Z.T @ Gk @ Z
-        # One product: the newly locked columns moved to the front of the unlocked ones,
-        # then the new X and P.
-        coef = np.zeros((c - nl, len(done) + r + Z.shape[1]))
-        coef[done, np.arange(len(done))] = 1.0
-        coef[keep, len(done) :] = np.hstack([V1, Z])
-        rows.transform(S[:, nl:c], coef)
-        rows.transform(AS[:, nl:c], coef)
-        nl += len(done)
+        XAP, PAP = V1.T @ G @ Z, Z.T @ G @ Z
+        coef = np.hstack([V1, Z])
+        rows.transform(S[:, :c], coef)
+        rows.transform(AS[:, :c], coef)
         q = Z.shape[1]
     else:
         it, stop = maxiter, f"after {maxiter} iterations"
-    if stop is not None:
-        warnings.warn(
-            f"latent eigensolver: {int(pending.sum())} of {m} eigenpairs above the residual "
-            f"tolerance {stop}",
-            RuntimeWarning,
-            stacklevel=2,
-        )
-    if nl:
-        # A last Rayleigh-Ritz step on the whole block, locked columns included: the Ritz
-        # pairs of span X, in ascending order, as without locking.
-        theta, V = np.linalg.eigh(_sym(rows.gram(S[:, :p], AS[:, :p])))
-        rows.transform(S[:, :p], V)
+    warnings.warn(
+        f"latent eigensolver: {int(active[:m].sum())} of {m} eigenpairs above the residual "
+        f"tolerance {stop}",
+        RuntimeWarning,
+        stacklevel=2,
+    )
     return theta, np.ascontiguousarray(S[:, :p]), it
 
 
