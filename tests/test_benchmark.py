@@ -60,6 +60,34 @@ def test_methods_side_by_side(dataset, tmp_path):
     assert any(p.suffix == ".png" and p.stat().st_size > 5000 for p in written)
 
 
+def test_subset_draws_shapes_and_tests_every_pair_of_them(dataset):
+    from czo.datasets.described import load_dataset
+
+    config = BenchmarkConfig(
+        init="noisy", methods=["zoomout"], k_init=10, k_final=40, step=10, n_samples=300,
+        max_gt_points=100, n_cycles=2, subset=(3, 1),
+    )  # fmt: skip
+    report = run_benchmark(dataset, config)
+    (coll,) = report["collections"].values()
+    (names,) = load_dataset(dataset).collections.values()
+    drawn = [names[t] for t in sorted(np.random.default_rng(1).choice(5, 3, replace=False))]
+    assert coll["shapes"] == drawn and report["params"]["subset"] == [3, 1]
+    pairs = [p["pair"] for p in coll["pairs"]["zoomout"]]
+    assert pairs == [[a, b] for t, a in enumerate(drawn) for b in drawn[t + 1 :]]
+    # The given maps among the three shapes, and no other.
+    inside = {(a, b) for a in drawn for b in drawn if a != b}
+    noisy = {(a, b) for a, b in load_dataset(dataset).init_edges("noisy")}
+    assert coll["n_edges"] == len(noisy & inside) > 0
+    assert all(p["error"] is not None for p in coll["pairs"]["zoomout"])
+
+
+def test_subset_of_a_small_collection_is_all_of_it():
+    from czo.evaluation.benchmark import subset_shapes
+
+    assert subset_shapes(["a", "b", "c"], 5, 0) == ["a", "b", "c"]
+    assert len(set(subset_shapes(list("abcdef"), 4, 3))) == 4
+
+
 def test_unknown_init_and_collection(dataset):
     with pytest.raises(ValueError, match="unknown --init"):
         run_benchmark(dataset, BenchmarkConfig(init="nope", methods=["zoomout"], k_final=40))
@@ -204,6 +232,8 @@ def test_per_pair_values_and_maps_saved_as_result_files(dataset, tmp_path):
         (["--eval-vertices", "-5"], "--eval-vertices must be >= 0"),
         (["--out", "FILE"], "is a file"),
         (["--k", "20:10:5"], "--k must be"),
+        (["--subset", "1"], "--subset must be"),
+        (["--subset", "4:x"], "--subset must be"),
     ],
 )
 def test_bad_options_fail_before_any_work(dataset, tmp_path, capsys, monkeypatch, args, message):

@@ -61,6 +61,13 @@ def add_bench_arguments(p) -> None:
         default=None,
         help="restrict to this collection (repeatable)",
     )
+    p.add_argument(
+        "--subset",
+        default=None,
+        metavar="N[:SEED]",
+        help="per collection, N shapes drawn with SEED (default 0), every pair of them a test "
+        "pair and, with automatic or landmark maps, every ordered pair an edge",
+    )
     p.add_argument("--k", default="20:100:5", help="k_init:k_final:step (default 20:100:5)")
     p.add_argument("--samples", type=int, default=1000)
     p.add_argument(
@@ -84,6 +91,14 @@ def add_bench_arguments(p) -> None:
     )
 
 
+def _parse_subset(text: str) -> tuple[int, int]:
+    """``"20"`` -> ``(20, 0)``, ``"20:1"`` -> ``(20, 1)``: shapes per collection and seed."""
+    n, _, seed = text.partition(":")
+    if not n.isdigit() or int(n) < 2 or (seed and not seed.isdigit()):
+        raise CLIError(f"--subset must be N or N:SEED with N >= 2 and SEED >= 0, got {text!r}")
+    return int(n), int(seed or 0)
+
+
 def bench_from_args(args, say: Callable[[str], None]) -> Path:
     """Run ``czo bench`` from parsed arguments; return the output folder.
 
@@ -99,6 +114,7 @@ def bench_from_args(args, say: Callable[[str], None]) -> Path:
         if value < least:
             raise CLIError(f"{name} must be >= {least}, got {value}")
     hypotheses = parse_hypotheses(args.hypotheses)
+    subset = None if args.subset is None else _parse_subset(args.subset)
     out = Path(args.out)
     check_out_folder(out)
     config = BenchmarkConfig(
@@ -112,6 +128,7 @@ def bench_from_args(args, say: Callable[[str], None]) -> Path:
         max_gt_points=args.gt_points or None,
         max_eval_vertices=args.eval_vertices or None,
         hypotheses=hypotheses,
+        subset=subset,
     )
     report = run_benchmark(
         args.dataset,

@@ -80,6 +80,10 @@ class BenchmarkConfig:
     n_cycles : 3-cycles sampled per collection for the cycle-consistency metric.
     hypotheses : with ``init="auto"``, the candidates per edge the network chooses from
         (:mod:`czo.initial_maps.hypotheses`).
+    subset : ``(n, seed)``: per collection, ``n`` shapes drawn with ``seed``
+        (:func:`subset_shapes`), every pair of them a test pair, every ordered pair an edge
+        of automatic or landmark initial maps (given maps: those among them); ``None``: the
+        whole collection and the dataset's test pairs.
     """
 
     init: str
@@ -95,6 +99,16 @@ class BenchmarkConfig:
     seed: int = 0
     params: dict = field(default_factory=dict)
     hypotheses: tuple[str, ...] = DEFAULT_HYPOTHESES
+    subset: tuple[int, int] | None = None
+
+
+def subset_shapes(names: list[str], n: int, seed: int) -> list[str]:
+    """``n`` of ``names`` drawn without replacement by ``numpy.random.default_rng(seed)``,
+    in the order of ``names`` (all of them when there are no more than ``n``)."""
+    if n >= len(names):
+        return list(names)
+    picked = np.random.default_rng(seed).choice(len(names), n, replace=False)
+    return [names[t] for t in sorted(picked.tolist())]
 
 
 def _edges_for_init(ds: Dataset, config: BenchmarkConfig, names: list[str]):
@@ -102,13 +116,15 @@ def _edges_for_init(ds: Dataset, config: BenchmarkConfig, names: list[str]):
     if config.init in ds.init_map_sets:
         inside = set(names)
         return [(a, b) for a, b in ds.init_edges(config.init) if a in inside and b in inside]
-    pairs = _eval_pairs(ds, names, None)
+    pairs = _eval_pairs(ds, names, None, config)
     if pairs is None:
         return [(a, b) for a in names for b in names if a != b]
     return sorted({e for a, b in pairs for e in ((a, b), (b, a))})
 
 
-def _eval_pairs(ds: Dataset, names: list[str], edges):
+def _eval_pairs(ds: Dataset, names: list[str], edges, config: BenchmarkConfig):
+    if config.subset is not None:
+        return [(a, b) for t, a in enumerate(names) for b in names[t + 1 :]]
     if ds.pairs is not None:
         inside = set(names)
         return [(a, b) for a, b in ds.pairs if a in inside and b in inside]
@@ -290,6 +306,7 @@ def run_benchmark(
             "max_eval_vertices": config.max_eval_vertices,
             "n_cycles": config.n_cycles,
             "seed": config.seed,
+            "subset": list(config.subset) if config.subset is not None else None,
             **config.params,
         },
         "versions": _versions(__version__),
@@ -309,11 +326,14 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
     from czo.methods import METHODS, make_method
 
     names = ds.collections[coll]
+    if config.subset is not None:
+        names = subset_shapes(names, *config.subset)
+        say(f"{coll}: {len(names)} shapes drawn with seed {config.subset[1]}: {', '.join(names)}")
     edges = _edges_for_init(ds, config, names)
     if not edges:
         say(f"{coll}: no initial maps, skipped")
         return None
-    pairs = _eval_pairs(ds, names, edges)
+    pairs = _eval_pairs(ds, names, edges, config)
     joined = _joined_shapes(coll, names, edges, pairs)
     if len(joined) < len(names):
         left = sorted(set(names) - set(joined))
@@ -407,6 +427,7 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
         _save_maps(Path(maps_dir) / coll, ds, config, shapes, network, results)
     return {
         "n_shapes": len(names),
+        "shapes": names,
         "n_edges": len(edges),
         "n_pairs": len(pairs),
         "seconds_bases": watch.seconds["bases"],
