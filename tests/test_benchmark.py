@@ -7,7 +7,7 @@ import pytest
 
 from czo.datasets.synthetic import make_collection, write_collection
 from czo.evaluation.benchmark import BenchmarkConfig, run_benchmark
-from czo.evaluation.report import write_report
+from czo.evaluation.report import format_table, write_report
 from czo.io.folders import write_map_folder
 
 pytestmark = pytest.mark.slow  # end to end: benchmark runs on a dataset folder
@@ -79,6 +79,10 @@ def test_subset_draws_shapes_and_tests_every_pair_of_them(dataset):
     noisy = {(a, b) for a, b in load_dataset(dataset).init_edges("noisy")}
     assert coll["n_edges"] == len(noisy & inside) > 0
     assert all(p["error"] is not None for p in coll["pairs"]["zoomout"])
+    assert "3 shapes per collection drawn with seed 1" in format_table(report)
+    for bad in ((1, 0), (3, -1), (2.5, 0), (3,)):
+        with pytest.raises(ValueError, match="subset must be"):
+            run_benchmark(dataset, BenchmarkConfig(init="noisy", methods=["zoomout"], subset=bad))
 
 
 def test_subset_of_a_small_collection_is_all_of_it():

@@ -102,6 +102,16 @@ class BenchmarkConfig:
     subset: tuple[int, int] | None = None
 
 
+def _valid_subset(subset: object) -> bool:
+    return (
+        isinstance(subset, tuple | list)
+        and len(subset) == 2
+        and all(isinstance(v, int | np.integer) and not isinstance(v, bool) for v in subset)
+        and subset[0] >= 2
+        and subset[1] >= 0
+    )
+
+
 def subset_shapes(names: list[str], n: int, seed: int) -> list[str]:
     """``n`` of ``names`` drawn without replacement by ``numpy.random.default_rng(seed)``,
     in the order of ``names`` (all of them when there are no more than ``n``)."""
@@ -289,6 +299,8 @@ def run_benchmark(
     )
     for m in config.methods:  # an unknown name or parameter fails before any work
         make_method(m, **method_params)
+    if config.subset is not None and not _valid_subset(config.subset):
+        raise ValueError(f"subset must be (n, seed) with n >= 2, seed >= 0; got {config.subset!r}")
     report = {
         "dataset": ds.name,
         "dataset_dir": str(dataset_dir),

@@ -64,10 +64,16 @@ def format_table(report: dict) -> str:
     params = report["params"]
     subset = params.get("max_eval_vertices")
     on = f" on {subset} seeded vertices per shape" if subset else ""
+    drawn = params.get("subset")
     lines = [
         f"# {report['dataset']}: init `{report['init']}`"
         + (f" (hypotheses {','.join(report['hypotheses'])})" if report.get("hypotheses") else ""),
         "",
+        *(
+            [f"{drawn[0]} shapes per collection drawn with seed {drawn[1]}, all their pairs.", ""]
+            if drawn
+            else []
+        ),
         f"k {params['k_init']} → {params['k_final']} step {params['step']}, "
         f"{params['n_samples']} samples; errors × 10⁻³ (geodesic / √area; bijectivity and "
         f"cycles Euclidean / √area{on}); {report['versions']['cores']} cores.",
