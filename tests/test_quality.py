@@ -380,3 +380,46 @@ def test_a_flagged_refined_map_is_no_reference(folders):
     own = network_map_quality(meshes, bases, edges, inputs)
     assert np.isnan(report.disagreement[0]) and report.score[0] == own.score[0]
     np.testing.assert_array_equal(report.disagreement[1:], 0.0)  # the same maps
+
+
+def test_a_shape_whose_maps_all_score_far_above_the_others_is_flagged():
+    from czo.evaluation.quality import FLAG_SCORE, SHAPE_OUTLIER_RATIO, flag_shapes
+
+    right = np.full(10, 0.02)
+    # One shape below the threshold but far above the collection: flagged; a collection of
+    # equally scored shapes, or an outlier of a clean collection below half the threshold: not.
+    odd = np.append(right, 0.06)
+    np.testing.assert_array_equal(np.flatnonzero(flag_shapes(odd)), [10])
+    assert not flag_shapes(np.append(right, 0.02 * (SHAPE_OUTLIER_RATIO - 0.1))).any()
+    assert not flag_shapes(np.append(np.full(10, 0.005), 0.03)).any()  # 6x, but < 0.035
+    # Above the threshold is flagged whatever the others; NaN (no maps) never.
+    np.testing.assert_array_equal(
+        flag_shapes(np.array([0.1, 0.2, 0.15, np.nan])), [True, True, True, False]
+    )
+    assert not flag_shapes(np.full(3, np.nan)).any()
+    assert 0.06 < FLAG_SCORE
+
+
+def test_summary_names_an_outlier_shape_when_no_map_is_above_the_threshold():
+    from czo.evaluation.quality import QualityReport, _shape_scores, summary_lines
+
+    n = 6
+    edges = [(i, j) for i in range(n) for j in range(n) if i != j]
+    # Shape 5's maps score 0.06 (below the 0.07 threshold), every other map 0.02.
+    score = np.array([0.06 if 5 in e else 0.02 for e in edges])
+
+    def report(sc):
+        z = np.zeros(len(edges))
+        return QualityReport(
+            np.array(edges), z, z, z, sc, _shape_scores(edges, sc, n)
+        )  # fmt: skip
+
+    names = [f"s{t}" for t in range(n)]
+    lines = summary_lines(report(score), report(score), names, "r.npz")
+    text = "\n".join(lines)
+    assert "warning: 1 shape(s) look wrong against most others" in text
+    assert "s5 (0.06)" in text and "s5" in lines[-2] and "czo show r.npz" in lines[-1]
+    # The same scores on every map: nothing is named.
+    flat = summary_lines(report(np.full(len(edges), 0.06)), report(np.full(len(edges), 0.06)),
+                         names, "r.npz")  # fmt: skip
+    assert flat[-1].startswith("quality: no refined map looks wrong")

@@ -419,8 +419,8 @@ class QualityReport:
 
     @property
     def shape_flagged(self) -> np.ndarray:
-        """``(n,)`` bool: shapes whose median map score exceeds the threshold."""
-        return np.nan_to_num(self.shape_score, nan=0.0) > self.threshold
+        """``(n,)`` bool: shapes wrong against most others (:func:`flag_shapes`)."""
+        return flag_shapes(self.shape_score, self.threshold)
 
     def worst_edges(self, count: int) -> list[tuple[int, int]]:
         """Up to ``count`` flagged edges, highest score first."""
@@ -551,6 +551,35 @@ def _too_many_flagged(flagged: np.ndarray) -> bool:
     return not len(flagged) or float(np.mean(flagged)) > REFERENCE_MAX_FLAGGED
 
 
+SHAPE_OUTLIER_RATIO = 2.5
+"""A shape whose median map score is this many times the collection's median shape score
+(and above half the threshold) is flagged even below the threshold (:func:`flag_shapes`).
+On right refinements (FAUST_r whole and in 20-shape subsets, 21 runs including longer
+schedules; the classes of TOSCA_r) the largest shape score was 1.1-2.3 times the median; a
+20-shape FAUST_r subset (`--subset 20:4`) with one shape wrong against all 19 others (true
+error 0.148, its maps scored 0.051-0.077) had 3.1 (docs/benchmarks.md, "Quality signal")."""
+
+
+def flag_shapes(shape_score: np.ndarray, threshold: float = FLAG_SCORE) -> np.ndarray:
+    """``(n,)`` bool: shapes wrong against most others.
+
+    A shape is flagged when its score ``shape_score[s]`` (the median estimated error of its
+    maps, NaN for a shape without measured maps) is above ``threshold``, or when it is an
+    outlier of its collection: above :data:`SHAPE_OUTLIER_RATIO` times the median shape
+    score and above ``threshold / 2``.  The second rule catches one shape whose maps all
+    look worse than the others' while staying below the threshold, which is what a shape
+    mapped wrong to every other one can look like when its maps keep orientation and most
+    distances.
+    """
+    sc = np.nan_to_num(np.asarray(shape_score, dtype=np.float64), nan=0.0)
+    measured = np.isfinite(np.asarray(shape_score, dtype=np.float64))
+    if not measured.any():
+        return np.zeros(len(sc), dtype=bool)
+    typical = float(np.median(sc[measured]))
+    outlier = (sc > SHAPE_OUTLIER_RATIO * typical) & (sc > 0.5 * threshold)
+    return (sc > threshold) | outlier
+
+
 def _shape_scores(edges: Sequence[tuple[int, int]], score: np.ndarray, n: int) -> np.ndarray:
     """``(n,)``: per shape the median score of the edges from and to it (NaN if none)."""
     per_shape: list[list[float]] = [[] for _ in range(n)]
@@ -574,12 +603,13 @@ def _references(
 ) -> np.ndarray:
     """``(E,)`` bool: the refined maps (scores ``score`` on ``edges``) that
     :func:`input_map_quality` takes as references: not flagged, neither shape flagged
-    (median over its edges), and at most :data:`REFERENCE_MAX_FLAGGED` of them flagged."""
+    (:func:`flag_shapes` of the median over its edges), and at most
+    :data:`REFERENCE_MAX_FLAGGED` of them flagged."""
     score = np.asarray(score, dtype=np.float64)
     flagged = score > threshold
     if _too_many_flagged(flagged):
         return np.zeros(len(score), dtype=bool)
-    bad_shape = np.nan_to_num(_shape_scores(edges, score, n), nan=0.0) > threshold
+    bad_shape = flag_shapes(_shape_scores(edges, score, n), threshold)
     return ~flagged & ~np.array([bad_shape[i] or bad_shape[j] for i, j in edges], dtype=bool)
 
 
@@ -703,7 +733,7 @@ def summary_lines(
                 f"  input maps: scored by their own measures (over "
                 f"{REFERENCE_MAX_FLAGGED:.0%} of the refined maps are flagged: no reference)"
             )
-    if not after.flagged.any():
+    if not after.flagged.any() and not after.shape_flagged.any():
         if n_edges:
             t = int(np.argmax(after.score))
             i, j = after.edges[t]
@@ -715,15 +745,25 @@ def summary_lines(
     shapes = [
         int(s) for s in np.argsort(-np.nan_to_num(after.shape_score)) if after.shape_flagged[s]
     ]
-    lines.append(
-        f"warning: {int(after.flagged.sum())} of {n_edges} refined maps are likely wrong, "
-        "however consistent the network is (consistency does not prove correctness)"
-    )
+    if after.flagged.any():
+        lines.append(
+            f"warning: {int(after.flagged.sum())} of {n_edges} refined maps are likely wrong, "
+            "however consistent the network is (consistency does not prove correctness)"
+        )
+    else:
+        lines.append(
+            f"warning: {len(shapes)} shape(s) look wrong against most others: their maps score "
+            "well above the collection's, though none is above the threshold (consistency "
+            "does not prove correctness)"
+        )
     if shapes:
         listed = ", ".join(f"{names[s]} ({after.shape_score[s]:.2f})" for s in shapes[:max_listed])
         more = f" and {len(shapes) - max_listed} more" if len(shapes) > max_listed else ""
         lines.append(f"  shapes wrong against most others (median estimated error): {listed}{more}")
     worst = after.worst_edges(max_listed)
+    if not worst:  # only outlier shapes flagged: the highest-scored map of the first one
+        touching = [t for t, (i, j) in enumerate(after.edges.tolist()) if shapes[0] in (i, j)]
+        worst = [tuple(after.edges[max(touching, key=lambda t: after.score[t])].tolist())]
     score = dict(zip(map(tuple, after.edges.tolist()), after.score, strict=True))
     lines.append(
         "  worst maps: "
