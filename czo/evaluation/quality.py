@@ -554,10 +554,11 @@ def _too_many_flagged(flagged: np.ndarray) -> bool:
 SHAPE_OUTLIER_RATIO = 2.5
 """A shape whose median map score is this many times the collection's median shape score
 (and above half the threshold) is flagged even below the threshold (:func:`flag_shapes`).
-On right refinements (FAUST_r whole and in 20-shape subsets, 21 runs including longer
-schedules; the classes of TOSCA_r) the largest shape score was 1.1-2.3 times the median; a
-20-shape FAUST_r subset (`--subset 20:4`) with one shape wrong against all 19 others (true
-error 0.148, its maps scored 0.051-0.077) had 3.1 (docs/benchmarks.md, "Quality signal")."""
+On right refinements (FAUST_r whole and in 20-shape subsets, default and longer schedules;
+the classes of TOSCA_r) the largest shape score was 1.1-2.3 times the median; a 20-shape
+FAUST_r subset (``--subset 20:4``) with one shape wrong against all 19 others (true error
+0.148, its maps scored 0.051-0.077) had 3.1 (docs/benchmarks.md, "Session 18: 20-shape
+subsets of FAUST_r")."""
 
 
 def flag_shapes(shape_score: np.ndarray, threshold: float = FLAG_SCORE) -> np.ndarray:
