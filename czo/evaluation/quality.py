@@ -572,8 +572,9 @@ def flag_shapes(shape_score: np.ndarray, threshold: float = FLAG_SCORE) -> np.nd
     mapped wrong to every other one can look like when its maps keep orientation and most
     distances.
     """
-    sc = np.nan_to_num(np.asarray(shape_score, dtype=np.float64), nan=0.0)
-    measured = np.isfinite(np.asarray(shape_score, dtype=np.float64))
+    raw = np.asarray(shape_score, dtype=np.float64)
+    measured = np.isfinite(raw)
+    sc = np.where(measured, raw, 0.0)
     if not measured.any():
         return np.zeros(len(sc), dtype=bool)
     typical = float(np.median(sc[measured]))
@@ -734,7 +735,9 @@ def summary_lines(
                 f"  input maps: scored by their own measures (over "
                 f"{REFERENCE_MAX_FLAGGED:.0%} of the refined maps are flagged: no reference)"
             )
-    if not after.flagged.any() and not after.shape_flagged.any():
+    # Once: each access of shape_flagged takes the median over the shapes.
+    shape_flagged = after.shape_flagged
+    if not after.flagged.any() and not shape_flagged.any():
         if n_edges:
             t = int(np.argmax(after.score))
             i, j = after.edges[t]
@@ -743,9 +746,7 @@ def summary_lines(
                 f"{after.score[t]:.3f}, {names[i]} -> {names[j]})"
             )
         return lines
-    shapes = [
-        int(s) for s in np.argsort(-np.nan_to_num(after.shape_score)) if after.shape_flagged[s]
-    ]
+    shapes = [int(s) for s in np.argsort(-np.nan_to_num(after.shape_score)) if shape_flagged[s]]
     if after.flagged.any():
         lines.append(
             f"warning: {int(after.flagged.sum())} of {n_edges} refined maps are likely wrong, "
