@@ -373,13 +373,14 @@ def test_latent_tolerance_is_tight_only_at_the_last_two_iterations_and_dtype_is_
 
     _, shapes = collection
     net = MapNetwork.from_shapes(shapes, refined[0])
-    seen, dtypes = [], []
+    seen, dtypes, wanted = [], [], []
     inner = module.latent_eigenvectors
 
-    def spy(*args, tol, dtype, **kwargs):
+    def spy(fmaps, weights, n, k, m, *, tol, dtype, converge, **kwargs):
         seen.append(tol)
         dtypes.append(dtype)
-        return inner(*args, tol=tol, dtype=dtype, **kwargs)
+        wanted.append((k, m, converge))
+        return inner(fmaps, weights, n, k, m, tol=tol, dtype=dtype, converge=converge, **kwargs)
 
     monkeypatch.setattr(module, "latent_eigenvectors", spy)
     schedule = dict(k_init=20, k_final=35, step=5, final_iterations=1, dense_max=0)
@@ -387,12 +388,17 @@ def test_latent_tolerance_is_tight_only_at_the_last_two_iterations_and_dtype_is_
     early.fit(shapes, net)
     assert seen == [3e-4, 3e-4, 3e-4, 1e-5, 1e-5]
     assert early.get_params()["latent_tol_early"] == 3e-4
+    # The early solves (canonical reading, all k wanted) converge the floor(0.9 k) pairs an
+    # iteration keeps; the last two (consistent reading) converge all they want.
+    assert wanted == [(20, 20, 18), (25, 25, 22), (30, 30, 27), (35, 31, None), (35, 31, None)]
     seen.clear()
     dtypes.clear()
+    wanted.clear()
     ConsistentZoomOut(latent_truncation="hybrid", latent_tol_early=None, **schedule).fit(
         shapes, net
     )
     assert seen == [1e-4] * 5
+    assert [c for _, _, c in wanted] == [None] * 5
     # "auto" below FLOAT32_MIN_SIZE (n k here is at most 10 x 35): float32 before the last
     # TIGHT_LAST solves, float64 for them and for early tolerances below FLOAT32_MIN_TOL.
     assert dtypes == [np.float32] * 3 + [np.float64] * 2

@@ -311,6 +311,36 @@ def test_lobpcg_stops_at_a_cluster_that_the_cut_splits():
     assert np.linalg.norm(plane.T @ X[:, m - 1]) > 1 - 1e-9
 
 
+def test_lobpcg_converges_only_the_first_columns_asked_for():
+    # Eigenvalues 1..5, then 6, 6.002, 6.004 next to the unwanted 6.006, 6.008, ...: without a
+    # preconditioner the last three wanted columns converge slowly.  With converge = 5 the
+    # solve stops when the first five are converged, earlier, and returns the other three
+    # as they stand; converge outside [1, m] is refused.
+    N, m, tol = 300, 8, 1e-6
+    d = np.concatenate([np.arange(1.0, 6.0), 6 + 0.002 * np.arange(8), np.linspace(9, 40, N - 13)])
+    Q = ortho_group.rvs(N, random_state=5)
+    A = (Q * d) @ Q.T
+    X0 = np.random.default_rng(2).standard_normal((N, m + 4))
+    rows = RowBlocks(np.array([0, N]), None)
+
+    def solve(converge):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # converge = m may run long
+            return lobpcg_smallest(
+                lambda Y: A @ Y, X0, m, lambda R: R, rows, tol=tol, converge=converge
+            )
+
+    vals, X, its = solve(5)
+    _, _, its_all = solve(None)
+    residual = np.linalg.norm(A @ X[:, :m] - X[:, :m] * vals[:m], axis=0)
+    assert (residual[:5] <= tol).all() and (residual[5:] > tol).any()
+    np.testing.assert_allclose(vals[:5], d[:5], rtol=1e-10)
+    assert its < its_all
+    for bad in (0, m + 1):
+        with pytest.raises(ValueError, match="converge must be in"):
+            solve(bad)
+
+
 def test_lobpcg_converges_a_column_that_converged_residuals_point_at():
     # The start's first five columns are eigenvectors q_1..q_5 tilted towards q_7, each with
     # a residual of 0.8 tol along q_7: converged at once.  Their residuals sum to 1.8 tol in

@@ -179,7 +179,13 @@ class ConsistentZoomOut:
         :data:`TIGHT_LAST` iterations, whose bases give the output maps
         (:data:`czo.sync.latent.DEFAULT_TOL`, calibrated on the maps).
     latent_tol_early : its tolerance at the iterations before, whose bases only start the
-        next iteration (:data:`EARLY_TOL`; ``None``: ``latent_tol`` everywhere).
+        next iteration (:data:`EARLY_TOL`; ``None``: ``latent_tol`` everywhere).  Those
+        solves converge only the first ``floor(latent_fraction k)`` eigenpairs, as many as
+        an iteration keeps; with the canonical reading (``"hybrid"`` before its last
+        iterations) the other ``k - m`` wanted columns, next to the cluster of eigenvalues
+        at the cut, are taken as they stand: at 1000 shapes they took the last 6-7 of
+        20-22 iterations, and on FAUST_r the maps moved by +0.02 x 10^-3
+        (docs/benchmarks.md, "Latent solver, session 19").
     latent_dtype : ``"auto"`` (default), ``"float32"`` or ``"float64"``: precision of that
         iterative solver's data (blocks of ``W``, preconditioner, workspaces; its sums and
         small dense problems stay float64, :func:`czo.sync.latent.latent_eigenvectors`).
@@ -611,6 +617,9 @@ class ConsistentZoomOut:
             start=start,
             n_threads=threads,
             dtype=self._latent_dtype(len(shapes) * k, early, tol),
+            # An early solve converges the m pairs an iteration keeps; with the canonical
+            # reading the other k - m are taken as they stand (latent_tol_early).
+            converge=m if early and self.latent_tol_early is not None else None,
         )
         Ys = canonicalize(latent.bases(), [s.basis.evals[:k] for s in shapes])
         return (Ys if consistent else [Y[:, :m] for Y in Ys]), latent

@@ -141,6 +141,7 @@ def latent_eigenvectors(
     start: LatentEigenvectors | None = None,
     n_threads: int | None = None,
     dtype: type = np.float64,
+    converge: int | None = None,
 ) -> LatentEigenvectors:
     """The ``m`` smallest eigenpairs of ``W`` (module docstring).
 
@@ -160,6 +161,9 @@ def latent_eigenvectors(
         (:class:`~czo.sync.latent_solver.LatentOperator`), the preconditioner's blocks and
         the LOBPCG workspaces.  Its sums (Gram matrices, norms), the Rayleigh-Ritz problems
         and the coarse factor are float64 whatever ``dtype``; the returned vectors too.
+    converge : how many of the ``m`` pairs the iterative solver must converge to ``tol``
+        (default ``m``); the others are returned as they stand when those have converged
+        (:func:`~czo.sync.latent_solver.lobpcg_smallest`).  The dense solver is exact.
     """
     m = k if m is None else m
     N = n_shapes * k
@@ -198,7 +202,9 @@ def latent_eigenvectors(
         X0[:, :, q : q + len(new)] = precond.transported(new)
         rows = RowBlocks(k * shape_bounds, pool)
         X0 = X0.reshape(N, p).astype(dtype, copy=False)
-        vals, X, its = lobpcg_smallest(op, X0, m, precond, rows, tol=tol * op.scale)
+        vals, X, its = lobpcg_smallest(
+            op, X0, m, precond, rows, tol=tol * op.scale, converge=converge
+        )
     X = X.reshape(n_shapes, k, -1).astype(np.float64, copy=False)
     return LatentEigenvectors(vals, X, m, its)
 

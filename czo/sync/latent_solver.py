@@ -585,6 +585,7 @@ def lobpcg_smallest(
     *,
     tol: float,
     maxiter: int = 300,
+    converge: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Smallest eigenpairs of a symmetric positive semi-definite operator by LOBPCG.
 
@@ -605,6 +606,9 @@ def lobpcg_smallest(
         splits, where no residual of that size picks one vector (on a 300-shape generated
         network at ``k = m = 100``, ``theta_99 = 0.0683`` and ``theta_100 = 0.06836`` with
         ``tol = 7.9e-4``: 91 iterations to converge the pair, 16 without it).
+    converge : how many of the first ``m`` pairs must converge (default ``m``); the solve
+        stops on them alone (the cut and its cluster taken at ``converge``), and the other
+        wanted columns are returned as they stand, improved by every iteration until then.
 
     Returns
     -------
@@ -632,10 +636,13 @@ def lobpcg_smallest(
     R = np.empty((N, p), dtype=S.dtype)
     q = 0  # columns of P = S[:, p : p + q]
     XAP, PAP = np.zeros((p, 0)), np.zeros((0, 0))
+    converge = m if converge is None else converge
+    if not 1 <= converge <= m:
+        raise ValueError(f"converge must be in [1, m = {m}], got {converge}")
     for it in range(maxiter):
         norms = _residuals(rows, S[:, :p], AS[:, :p], theta, R)
         active = norms > tol
-        if not (active[:m] & ~_unresolvable(theta, m, tol)).any():
+        if not (active[:converge] & ~_unresolvable(theta, converge, tol)).any():
             return theta, np.ascontiguousarray(S[:, :p]), it
         H = np.ascontiguousarray(precond(R if active.all() else R[:, active]))
         before = rows.column_norms(H)
@@ -683,8 +690,8 @@ def lobpcg_smallest(
     else:
         it, stop = maxiter, f"after {maxiter} iterations"
     warnings.warn(
-        f"latent eigensolver: {int(active[:m].sum())} of {m} eigenpairs above the residual "
-        f"tolerance {stop}",
+        f"latent eigensolver: {int(active[:converge].sum())} of {converge} eigenpairs above "
+        f"the residual tolerance {stop}",
         RuntimeWarning,
         stacklevel=2,
     )
