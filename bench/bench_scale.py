@@ -29,7 +29,8 @@ Writes ``OUT/scale.json`` (shape below, kept stable so that runs compare over ti
 
     {"runs": [{"n_shapes", "n_vertices", "n_edges", "seconds": {"bases", "encode", "voting",
                "latent", "nn", "total"}, "peak_rss_gb", "error_initial", "error",
-               "latent_per_k": {k: seconds}, "peak_rss_all_gb"}],
+               "latent_per_k": {k: seconds}, "latent_per_iteration": [[k, seconds]],
+               "peak_rss_all_gb"}],
      "latent_only": [{"n_shapes", "k", "seconds", "peak_rss_gb", "cpu_seconds",
                       "iterations", "dtype", "peak_rss_all_gb"}]}
 
@@ -37,9 +38,9 @@ Writes ``OUT/scale.json`` (shape below, kept stable so that runs compare over ti
 that process's and its worker processes' resident memory summed (the eigenbases run in one
 worker process per core), sampled every 0.1 s: what the run needs of the machine.
 (``latent_per_k``, ``cpu_seconds``, ``iterations`` and ``dtype`` were added after the first
-runs, ``peak_rss_all_gb`` in session 11; the other keys keep their meaning.  Since session 4
-``latent_per_k`` sums the iterations at each ``k``, ``k_final``'s three final iterations
-included.)
+runs, ``peak_rss_all_gb`` in session 11, ``latent_per_iteration`` in session 19; the other
+keys keep their meaning.  Since session 4 ``latent_per_k`` sums the iterations at each ``k``,
+``k_final``'s three final iterations included; ``latent_per_iteration`` keeps them apart.)
 
 Usage: ``python bench/bench_scale.py --out bench_out [--sizes 10,100,1000]
 [--latent-sizes 1000,10000] [--latent-dtype float32]``.  Timings depend on the machine (the
@@ -75,6 +76,12 @@ SAMPLE_S = 0.1  # period of the memory sampling of a run's processes
 def _peak_rss_gb() -> float:
     """Peak resident memory of this process (Linux reports KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9
+
+
+def _latent_per_iteration(history) -> list[list[float]]:
+    """``[k, seconds]`` of the latent step of every iteration, in order (one solve each when
+    one reading runs: the per-solve reading of issue 14's 10 s)."""
+    return [[h.k, h.seconds["cclb"]] for h in history]
 
 
 def _latent_per_k(history) -> dict[int, float]:
@@ -143,6 +150,7 @@ def run_size(n_shapes: int, seed: int = 0) -> dict:
             "total": bases_s + refine_s,
         },
         "latent_per_k": _latent_per_k(result.history),
+        "latent_per_iteration": _latent_per_iteration(result.history),
         "peak_rss_gb": _peak_rss_gb(),
         "error_initial": float(np.mean(err_init)),
         "error": float(np.mean(err)),
@@ -283,6 +291,22 @@ def format_tables(report: dict, cores: int) -> str:
             f"{s['total']:.1f} | {s['total'] / r['n_shapes']:.2f} | {r['peak_rss_gb']:.2f} | "
             f"{_gb(r.get('peak_rss_all_gb'))} | {1e3 * r['error_initial']:.1f}e-3 | "
             f"{1e3 * r['error']:.1f}e-3 |"
+        )
+    timed = [r for r in report["runs"] if r.get("latent_per_iteration")]
+    if timed:
+        title = "Latent step per iteration (seconds; at k_final: the schedule's last "
+        lines += ["", title + "iteration and the final ones, in order)", ""]
+        lines += [
+            "| shapes | iterations | mean | largest (at k) | at k_final |",
+            "|---|---|---|---|---|",
+        ]
+    for r in timed:
+        ks, secs = zip(*r["latent_per_iteration"], strict=True)
+        worst = int(np.argmax(secs))
+        last = ", ".join(f"{t:.1f}" for k, t in zip(ks, secs, strict=True) if k == ks[-1])
+        lines.append(
+            f"| {r['n_shapes']} | {len(secs)} | {np.mean(secs):.1f} | "
+            f"{secs[worst]:.1f} ({ks[worst]}) | {last} |"
         )
     lines += ["", "Latent step alone (k = 100, cold start)", ""]
     lines += [

@@ -1,4 +1,5 @@
-"""``bench/bench_scale.py``'s memory of a run with its worker processes."""
+"""``bench/bench_scale.py``: the memory of a run with its worker processes, and its table of
+the latent step per iteration."""
 
 import importlib.util
 import subprocess
@@ -43,3 +44,29 @@ def test_tree_memory_counts_the_workers_of_a_process():
     # The parent's interpreter holds far less than 300 MB: the grandchild's array is counted.
     assert tree > 300 * 2**20
     assert bench_scale._tree_rss_bytes(parent.pid) == 0  # ended: nothing left to count
+
+
+def test_the_latent_step_of_every_iteration_is_kept_and_tabled():
+    from czo.sync.result import IterationRecord
+
+    history = [
+        IterationRecord(k, {}, {"cclb": s})
+        for k, s in ((20, 1.0), (25, 2.5), (30, 4.0), (30, 3.0), (30, 2.0))
+    ]
+    per_iteration = bench_scale._latent_per_iteration(history)
+    assert per_iteration == [[20, 1.0], [25, 2.5], [30, 4.0], [30, 3.0], [30, 2.0]]
+    assert bench_scale._latent_per_k(history) == {20: 1.0, 25: 2.5, 30: 9.0}
+    run = {
+        "n_shapes": 10,
+        "n_vertices": 2000,
+        "n_edges": 60,
+        "seconds": dict.fromkeys(("bases", "encode", "voting", "latent", "nn", "total"), 1.0),
+        "peak_rss_gb": 1.0,
+        "error_initial": 0.05,
+        "error": 0.01,
+    }
+    # A record from before the key existed gets no row of its own.
+    report = {"runs": [run, {**run, "latent_per_iteration": per_iteration}], "latent_only": []}
+    table = bench_scale.format_tables(report, 2)
+    rows = [line for line in table.splitlines() if line.startswith("| 10 | 5 |")]
+    assert rows == ["| 10 | 5 | 2.5 | 4.0 (30) | 4.0, 3.0, 2.0 |"]
