@@ -596,7 +596,7 @@ def lobpcg_smallest(
         convergence of the ``m``-th pair when the spectrum has no gap there).  Its dtype is
         that of the workspaces (float32 halves their memory and the time of the dense work;
         the Gram matrices are summed in float64 by :meth:`RowBlocks.gram`).
-    m : eigenpairs that must converge.
+    m : eigenpairs wanted (the first ``converge`` of them must converge).
     precond : ``R -> M R``, ``M`` symmetric positive definite, ideally close to ``A^-1``.
     rows : the row blocks the dense work is split over.
     tol : a column is converged when ``||A x - theta x|| <= tol``; converged columns get no
