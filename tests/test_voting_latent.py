@@ -265,6 +265,38 @@ def test_polar_factors_match_the_svd_and_take_it_for_ill_conditioned_maps():
     np.testing.assert_allclose(P[len(well) + 1] @ H, rank, atol=1e-9)
 
 
+def test_polar_factors_of_tall_matrices_are_the_thin_svd_ones():
+    # The latent bases (k, m), m < k: orthonormal columns, the nearest such matrix.
+    rng = np.random.default_rng(8)
+    k, m = 20, 14
+    well = rng.standard_normal((4, k, m))
+    U, s, Vt = np.linalg.svd(rng.standard_normal((k, m)), full_matrices=False)
+    s[-1] = 1e-7 * s[0]  # cond 1e7: the SVD path
+    A = np.concatenate([well, [(U * s) @ Vt]])
+    P = polar_factors(A)
+    assert P.shape == A.shape
+    for a in range(len(A)):
+        Ua, _, Vta = np.linalg.svd(A[a], full_matrices=False)
+        np.testing.assert_allclose(P[a], Ua @ Vta, atol=1e-9)
+        np.testing.assert_allclose(P[a].T @ P[a], np.eye(m), atol=1e-9)
+
+
+def test_canonicalisation_does_not_depend_on_the_basis_of_the_latent_space():
+    # E is diagonalised in whatever basis the eigensolver returns: Y_i R gives the same Y_i U.
+    rng = np.random.default_rng(9)
+    n, k, m = 6, 10, 8
+    Ys = [rng.standard_normal((k, m)) for _ in range(n)]
+    evals = [np.sort(rng.random(k)) * 50 for _ in range(n)]
+    R = ortho_group.rvs(m, random_state=3)
+    a = canonicalize(Ys, evals)
+    b = canonicalize([Y @ R for Y in Ys], evals)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(x, y, atol=1e-10)
+    # The per-shape definition of E, diagonal in the result.
+    E = sum(Y.T @ (lam[:, None] * Y) for Y, lam in zip(a, evals, strict=True))
+    np.testing.assert_allclose(E, np.diag(np.diag(E)), atol=1e-9 * np.abs(E).max())
+
+
 @pytest.mark.parametrize("chunk", [4, 1024])
 def test_transports_are_polar_factors_carried_down_the_spanning_tree(monkeypatch, chunk):
     # T_v = polar(C_uv T_u) with T = I at each cluster's root, and T_v G_c(v) = the transport

@@ -289,7 +289,8 @@ _POLAR_MIN_RATIO = 1e-8
 
 
 def polar_factors(A: np.ndarray) -> np.ndarray:
-    """Polar factors ``U V^T`` (``A = U S V^T``) of a stack ``A (b, k, k)``.
+    """Polar factors ``U V^T`` (``A = U S V^T``, thin SVD) of a stack ``A (b, k, m)``,
+    ``m <= k``: the nearest matrices with orthonormal columns.
 
     From the eigenvectors of ``A^T A = V S^2 V^T`` as ``A V S^-1 V^T``, about 30 % faster
     than an SVD for ``k = 100`` (1000-shape dump: 0.52-0.70 against 0.78-0.87 s for 500
@@ -305,7 +306,7 @@ def polar_factors(A: np.ndarray) -> np.ndarray:
         Vo = V[ok]
         out[ok] = np.matmul(A[ok], Vo / np.sqrt(w[ok])[:, None, :]) @ Vo.transpose(0, 2, 1)
     if not ok.all():
-        U, _, Vt = np.linalg.svd(A[~ok])
+        U, _, Vt = np.linalg.svd(A[~ok], full_matrices=False)
         out[~ok] = U @ Vt
     return out
 
