@@ -30,7 +30,7 @@ Writes ``OUT/scale.json`` (shape below, kept stable so that runs compare over ti
     {"runs": [{"n_shapes", "n_vertices", "n_edges", "seconds": {"bases", "encode", "voting",
                "latent", "nn", "total"}, "peak_rss_gb", "error_initial", "error",
                "latent_per_k": {k: seconds}, "latent_per_iteration": [[k, seconds]],
-               "peak_rss_all_gb"}],
+               "latent_iterations": [iterations], "peak_rss_all_gb"}],
      "latent_only": [{"n_shapes", "k", "seconds", "peak_rss_gb", "cpu_seconds",
                       "iterations", "dtype", "peak_rss_all_gb"}]}
 
@@ -38,7 +38,10 @@ Writes ``OUT/scale.json`` (shape below, kept stable so that runs compare over ti
 that process's and its worker processes' resident memory summed (the eigenbases run in one
 worker process per core), sampled every 0.1 s: what the run needs of the machine.
 (``latent_per_k``, ``cpu_seconds``, ``iterations`` and ``dtype`` were added after the first
-runs, ``peak_rss_all_gb`` in session 11, ``latent_per_iteration`` in session 19; the other
+runs, ``peak_rss_all_gb`` in session 11, ``latent_per_iteration`` in session 19,
+``latent_iterations`` (LOBPCG iterations of each iteration's solve, in the order of
+``latent_per_iteration``: the part of its seconds that does not depend on the machine's speed)
+in session 20; the other
 keys keep their meaning.  Since session 4 ``latent_per_k`` sums the iterations at each ``k``,
 ``k_final``'s three final iterations included; ``latent_per_iteration`` keeps them apart.)
 
@@ -82,6 +85,11 @@ def _latent_per_iteration(history) -> list[list[float]]:
     """``[k, seconds]`` of the latent step of every iteration, in order (one solve each when
     one reading runs: the per-solve reading of issue 14's 10 s)."""
     return [[h.k, h.seconds["cclb"]] for h in history]
+
+
+def _latent_iterations(history) -> list[int | None]:
+    """LOBPCG iterations of every iteration's latent solve, in order (0: solved densely)."""
+    return [h.latent_iterations for h in history]
 
 
 def _latent_per_k(history) -> dict[int, float]:
@@ -151,6 +159,7 @@ def run_size(n_shapes: int, seed: int = 0) -> dict:
         },
         "latent_per_k": _latent_per_k(result.history),
         "latent_per_iteration": _latent_per_iteration(result.history),
+        "latent_iterations": _latent_iterations(result.history),
         "peak_rss_gb": _peak_rss_gb(),
         "error_initial": float(np.mean(err_init)),
         "error": float(np.mean(err)),
@@ -269,6 +278,16 @@ def _child(kind: str, n: int, dtype: str) -> dict:
     return record
 
 
+def _lobpcg_cell(ks: tuple, run: dict) -> str:
+    """A table cell: the run's LOBPCG iterations in all and at ``k_final``, or a dash for
+    records from before ``latent_iterations`` or without a count for every iteration."""
+    its = run.get("latent_iterations")
+    if not its or any(i is None for i in its):
+        return "–"
+    last = ", ".join(str(i) for k, i in zip(ks, its, strict=True) if k == ks[-1])
+    return f"{sum(its)}; {last}"
+
+
 def _gb(value: float | None) -> str:
     """A table cell: ``value`` GB, or a dash for records from before the key existed."""
     return "–" if value is None else f"{value:.2f}"
@@ -297,8 +316,9 @@ def format_tables(report: dict, cores: int) -> str:
         title = "Latent step per iteration (seconds; at k_final: the schedule's last "
         lines += ["", title + "iteration and the final ones, in order)", ""]
         lines += [
-            "| shapes | iterations | mean | largest (at k) | at k_final |",
-            "|---|---|---|---|---|",
+            "| shapes | iterations | mean | largest (at k) | at k_final | "
+            "LOBPCG iterations: all; at k_final |",
+            "|---|---|---|---|---|---|",
         ]
     for r in timed:
         ks, secs = zip(*r["latent_per_iteration"], strict=True)
@@ -306,7 +326,7 @@ def format_tables(report: dict, cores: int) -> str:
         last = ", ".join(f"{t:.1f}" for k, t in zip(ks, secs, strict=True) if k == ks[-1])
         lines.append(
             f"| {r['n_shapes']} | {len(secs)} | {np.mean(secs):.1f} | "
-            f"{secs[worst]:.1f} ({ks[worst]}) | {last} |"
+            f"{secs[worst]:.1f} ({ks[worst]}) | {last} | {_lobpcg_cell(ks, r)} |"
         )
     lines += ["", "Latent step alone (k = 100, cold start)", ""]
     lines += [

@@ -50,11 +50,13 @@ def test_the_latent_step_of_every_iteration_is_kept_and_tabled():
     from czo.sync.result import IterationRecord
 
     history = [
-        IterationRecord(k, {}, {"cclb": s})
-        for k, s in ((20, 1.0), (25, 2.5), (30, 4.0), (30, 3.0), (30, 2.0))
+        IterationRecord(k, {}, {"cclb": s}, its)
+        for k, s, its in ((20, 1.0, 9), (25, 2.5, 7), (30, 4.0, 8), (30, 3.0, 5), (30, 2.0, 6))
     ]
     per_iteration = bench_scale._latent_per_iteration(history)
     assert per_iteration == [[20, 1.0], [25, 2.5], [30, 4.0], [30, 3.0], [30, 2.0]]
+    iterations = bench_scale._latent_iterations(history)
+    assert iterations == [9, 7, 8, 5, 6]
     assert bench_scale._latent_per_k(history) == {20: 1.0, 25: 2.5, 30: 9.0}
     run = {
         "n_shapes": 10,
@@ -66,7 +68,12 @@ def test_the_latent_step_of_every_iteration_is_kept_and_tabled():
         "error": 0.01,
     }
     # A record from before the key existed gets no row of its own.
-    report = {"runs": [run, {**run, "latent_per_iteration": per_iteration}], "latent_only": []}
-    table = bench_scale.format_tables(report, 2)
+    # A record from session 19 (seconds, no iteration counts) gets a dash for them.
+    seconds_only = {**run, "latent_per_iteration": per_iteration}
+    runs = [run, seconds_only, {**seconds_only, "latent_iterations": iterations}]
+    table = bench_scale.format_tables({"runs": runs, "latent_only": []}, 2)
     rows = [line for line in table.splitlines() if line.startswith("| 10 | 5 |")]
-    assert rows == ["| 10 | 5 | 2.5 | 4.0 (30) | 4.0, 3.0, 2.0 |"]
+    assert rows == [
+        "| 10 | 5 | 2.5 | 4.0 (30) | 4.0, 3.0, 2.0 | – |",
+        "| 10 | 5 | 2.5 | 4.0 (30) | 4.0, 3.0, 2.0 | 35; 8, 5, 6 |",
+    ]

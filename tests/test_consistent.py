@@ -136,6 +136,8 @@ def test_cclb_constraints_and_history(refined):
     assert [r.k for r in res.history] == list(range(10, 51, 5)) + final
     assert set(res.history[-1].seconds) >= {"encode", "voting", "cclb"}
     assert all(0 < w <= 1 for w in res.history[-1].weights.values())
+    # n k <= dense_max here: every latent step solved densely, recorded as 0 LOBPCG iterations.
+    assert [h.latent_iterations for h in res.history] == [0] * len(res.history)
 
 
 def test_fmap_is_the_functional_map_of_the_reverse_point_wise_map(collection, refined):
@@ -373,20 +375,25 @@ def test_latent_tolerance_is_tight_only_at_the_last_two_iterations_and_dtype_is_
 
     _, shapes = collection
     net = MapNetwork.from_shapes(shapes, refined[0])
-    seen, dtypes, wanted = [], [], []
+    seen, dtypes, wanted, iterations = [], [], [], []
     inner = module.latent_eigenvectors
 
     def spy(fmaps, weights, n, k, m, *, tol, dtype, converge, **kwargs):
         seen.append(tol)
         dtypes.append(dtype)
         wanted.append((k, m, converge))
-        return inner(fmaps, weights, n, k, m, tol=tol, dtype=dtype, converge=converge, **kwargs)
+        out = inner(fmaps, weights, n, k, m, tol=tol, dtype=dtype, converge=converge, **kwargs)
+        iterations.append(out.iterations)
+        return out
 
     monkeypatch.setattr(module, "latent_eigenvectors", spy)
     schedule = dict(k_init=20, k_final=35, step=5, final_iterations=1, dense_max=0)
     early = ConsistentZoomOut(latent_truncation="hybrid", latent_tol=1e-5, **schedule)
-    early.fit(shapes, net)
+    res = early.fit(shapes, net)
     assert seen == [3e-4, 3e-4, 3e-4, 1e-5, 1e-5]
+    # The history keeps each iteration's LOBPCG iterations (what the solves returned).
+    assert [h.latent_iterations for h in res.history] == iterations
+    assert min(iterations) > 0
     assert early.get_params()["latent_tol_early"] == 3e-4
     # The early solves (canonical reading, all k wanted) converge the floor(0.9 k) pairs an
     # iteration keeps; the last two (consistent reading) converge all they want.

@@ -201,6 +201,28 @@ def test_weights_are_stored_by_point_wise_edge_and_version_1_files_still_read(fi
     assert back.history[0].weights == weights
 
 
+def test_latent_iterations_round_trip_and_older_files_read_none(fitted, tmp_path):
+    result, _, meta = fitted
+    history = [
+        IterationRecord(10, {}, {"cclb": 0.1}, 0),
+        IterationRecord(15, {}, {"cclb": 0.2}, 17),
+        IterationRecord(15, {}, {"extend": 0.3}),  # an added shape's iteration: no solve
+    ]
+    good = save_result(replace(result, history=history), tmp_path / "r.npz", meta)
+    back = read_result(good)[0].history
+    assert [h.latent_iterations for h in back] == [0, 17, None]
+    # Written before the key existed: no count, the rest as stored.
+    old = tmp_path / "old.npz"
+    _rewrite(good, old, history_latent_iterations=None)
+    back = read_result(old)[0].history
+    assert [h.latent_iterations for h in back] == [None, None, None]
+    assert [h.k for h in back] == [10, 15, 15]
+    short = tmp_path / "short.npz"
+    _rewrite(good, short, history_latent_iterations=np.array([0, 17]))
+    with pytest.raises(ResultError, match="history_latent_iterations"):
+        read_result(short)
+
+
 def test_atomic_write_leaves_no_temporary_file(fitted, tmp_path, monkeypatch):
     result, _, meta = fitted
     path = tmp_path / "r.npz"

@@ -417,7 +417,9 @@ class ConsistentZoomOut:
                         on_vertices = t + 1 >= first_dense
                         self._next_maps(best, on_vertices, data, factors, patches, pairs, run)
                 for r in runs:
-                    r.history.append(IterationRecord(k, r.weights, r.watch.seconds))
+                    r.history.append(
+                        IterationRecord(k, r.weights, r.watch.seconds, r.latent.iterations)
+                    )
         if steps is not None:
             next(steps, None)
         (r,) = runs

@@ -35,11 +35,15 @@ class IterationRecord:
     weights : ``{(i, j): omega}``, the consistency weight of the point-wise edge ``(i, j)``
         (map ``T_ij``, encoded as ``C_ji``); CZO-iso weighs both directions of every pair.
     seconds : wall time per stage.
+    latent_iterations : LOBPCG iterations of the iteration's latent solve: 0 where it was
+        solved densely, ``None`` where none was recorded (``czo add``'s iterations, files
+        written before the key).  Unlike the seconds, comparable between machines.
     """
 
     k: int
     weights: dict[tuple[int, int], float]
     seconds: dict[str, float]
+    latent_iterations: int | None = None
 
 
 @dataclass(eq=False)
@@ -227,6 +231,10 @@ def _history_arrays(history: list[IterationRecord]) -> dict[str, np.ndarray]:
         "history_seconds": seconds,
         "weight_edges": np.array(wedges, dtype=np.int64).reshape(-1, 2),
         "history_weights": weights,
+        "history_latent_iterations": np.array(
+            [-1 if rec.latent_iterations is None else rec.latent_iterations for rec in history],
+            dtype=np.int64,
+        ),
     }
 
 
@@ -239,9 +247,18 @@ def _history(arrays: Mapping[str, np.ndarray], version: int) -> list[IterationRe
         rows = rows[:, ::-1]
     wedges = [(int(a), int(b)) for a, b in rows]
     weights = arrays["history_weights"]
+    # Absent from files written before it: -1 throughout, read as None.
+    its = np.full(len(ks), -1, dtype=np.int64)
+    if "history_latent_iterations" in arrays:
+        its = np.asarray(arrays["history_latent_iterations"])
+        if its.shape != (len(ks),):
+            raise ResultError(
+                f"corrupt result file: history_latent_iterations has shape {its.shape}, "
+                f"expected ({len(ks)},)"
+            )
     out = []
     for t, k in enumerate(ks):
         secs = {s: float(seconds[t, c]) for c, s in enumerate(stages) if np.isfinite(seconds[t, c])}
         w = {e: float(weights[t, c]) for c, e in enumerate(wedges) if np.isfinite(weights[t, c])}
-        out.append(IterationRecord(int(k), w, secs))
+        out.append(IterationRecord(int(k), w, secs, None if its[t] < 0 else int(its[t])))
     return out
