@@ -38,12 +38,13 @@ Writes ``OUT/scale.json`` (shape below, kept stable so that runs compare over ti
 that process's and its worker processes' resident memory summed (the eigenbases run in one
 worker process per core), sampled every 0.1 s: what the run needs of the machine.
 (``latent_per_k``, ``cpu_seconds``, ``iterations`` and ``dtype`` were added after the first
-runs, ``peak_rss_all_gb`` in session 11, ``latent_per_iteration`` in session 19,
-``latent_iterations`` (LOBPCG iterations of each iteration's solve, in the order of
-``latent_per_iteration``: the part of its seconds that does not depend on the machine's speed)
-in session 20; the other
-keys keep their meaning.  Since session 4 ``latent_per_k`` sums the iterations at each ``k``,
-``k_final``'s three final iterations included; ``latent_per_iteration`` keeps them apart.)
+runs, ``peak_rss_all_gb`` in session 11, ``latent_per_iteration`` in session 19 and
+``latent_iterations`` in session 20; the other keys keep their meaning.  Since session 4
+``latent_per_k`` sums the iterations at each ``k``, ``k_final``'s three final iterations
+included; ``latent_per_iteration`` keeps them apart.  ``latent_iterations`` are the LOBPCG
+iterations of each iteration's solve (0: solved densely), in the order of
+``latent_per_iteration``: the part of its seconds that does not depend on the machine's
+speed.)
 
 Usage: ``python bench/bench_scale.py --out bench_out [--sizes 10,100,1000]
 [--latent-sizes 1000,10000] [--latent-dtype float32]``.  Timings depend on the machine (the
