@@ -279,14 +279,18 @@ def _child(kind: str, n: int, dtype: str) -> dict:
     return record
 
 
+def _at_k_final(ks: tuple, values) -> list:
+    """The ``values`` of the iterations at the last dimension ``ks[-1]``, in order."""
+    return [v for k, v in zip(ks, values, strict=True) if k == ks[-1]]
+
+
 def _lobpcg_cell(ks: tuple, run: dict) -> str:
     """A table cell: the run's LOBPCG iterations in all and at ``k_final``, or a dash for
     records from before ``latent_iterations`` or without a count for every iteration."""
     its = run.get("latent_iterations")
     if not its or any(i is None for i in its):
         return "–"
-    last = ", ".join(str(i) for k, i in zip(ks, its, strict=True) if k == ks[-1])
-    return f"{sum(its)}; {last}"
+    return f"{sum(its)}; {', '.join(str(i) for i in _at_k_final(ks, its))}"
 
 
 def _gb(value: float | None) -> str:
@@ -324,7 +328,7 @@ def format_tables(report: dict, cores: int) -> str:
     for r in timed:
         ks, secs = zip(*r["latent_per_iteration"], strict=True)
         worst = int(np.argmax(secs))
-        last = ", ".join(f"{t:.1f}" for k, t in zip(ks, secs, strict=True) if k == ks[-1])
+        last = ", ".join(f"{t:.1f}" for t in _at_k_final(ks, secs))
         lines.append(
             f"| {r['n_shapes']} | {len(secs)} | {np.mean(secs):.1f} | "
             f"{secs[worst]:.1f} ({ks[worst]}) | {last} | {_lobpcg_cell(ks, r)} |"

@@ -248,7 +248,7 @@ def canonicalize(Ys: Sequence[np.ndarray], evals: Sequence[np.ndarray]) -> list[
     # Python at 1000 shapes and k = 100; stacked 0.09 s).
     Y = np.stack(Ys)
     n, k, m = Y.shape
-    lam = np.stack([np.asarray(e, dtype=float) for e in evals])
+    lam = np.asarray(evals, dtype=float)
     flat = Y.reshape(n * k, m)
     E = (Y * lam[:, :, None]).reshape(n * k, m).T @ flat
     E = 0.5 * (E + E.T)
