@@ -1,11 +1,13 @@
 """The side-by-side benchmark on a generated dataset folder with initial maps."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
 
 from czo.datasets.synthetic import make_collection, write_collection
+from czo.errors import DatasetError
 from czo.evaluation.benchmark import BenchmarkConfig, run_benchmark
 from czo.evaluation.report import format_table, write_report
 from czo.io.folders import write_map_folder
@@ -114,6 +116,28 @@ def test_landmarks_on_some_shapes(dataset):
     assert coll["n_edges"] == 20
     assert coll["init_choice"]["hypotheses"]["landmarks"] == 2
     assert coll["methods"]["initial"]["error"] < 0.1
+
+
+def test_ground_truth_as_initial_maps(dataset, tmp_path):
+    # init="gt": every ordered pair gets the dense ground truth, so the initial maps are
+    # exact at the ground-truth points (400 distinct template vertices per shape here) and a
+    # refinement from them measures its own limit.
+    config = BenchmarkConfig(
+        init="gt", methods=["zoomout"], k_init=10, k_final=40, step=10, n_samples=500,
+        max_gt_points=200, n_cycles=5,
+    )  # fmt: skip
+    (coll,) = run_benchmark(dataset, config)["collections"].values()
+    assert coll["n_edges"] == 20
+    m = coll["methods"]
+    assert m["initial"]["error"] == 0.0
+    assert 0.0 < m["zoomout"]["error"] < 0.05
+    # Sparse (landmark) ground truth is no map on every vertex: refused, naming the fix.
+    sparse = tmp_path / "sparse"
+    shutil.copytree(dataset, sparse)
+    toml = sparse / "dataset.toml"
+    toml.write_text(toml.read_text().replace('kind = "template"', 'kind = "landmarks"'))
+    with pytest.raises(DatasetError, match="needs dense ground truth.*landmarks:L"):
+        run_benchmark(sparse, config)
 
 
 def test_vertex_subset_estimates_bijectivity_and_cycles(dataset):

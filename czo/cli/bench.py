@@ -47,7 +47,8 @@ def add_bench_arguments(p) -> None:
         "--init",
         required=True,
         help="an [init_maps.NAME] set of the dataset, 'auto', 'landmarks:L' or 'landmarks:L/S' "
-        "(L landmarks on S evenly spaced shapes per collection, automatic maps elsewhere)",
+        "(L landmarks on S evenly spaced shapes per collection, automatic maps elsewhere), or "
+        "'gt' (the dense ground truth itself: what each refinement reaches from the truth)",
     )
     add_hypotheses_option(p)
     p.add_argument(

@@ -17,6 +17,10 @@ dataset's test pairs (or on every input edge when the dataset names none):
 * ``quality``: the ground-truth-free quality signal (:mod:`czo.evaluation.quality`) of
   every method's maps on the test pairs against their true errors (Spearman rank
   correlation, flag rates, per-pair lists), with ground truth;
+* with ``init="gt"`` the initial maps are the ground truth itself, so every method's error
+  is what its refinement reaches from the truth: the limit no initialisation can beat
+  (the ``initial`` row is the ground truth's own error at its points, nonzero where several
+  template points share a vertex);
 * ``init_choice``: with ``init="auto"`` (or ``"landmarks:L/S"``), how many edges took each
   hypothesis and how many the network overruled (:mod:`czo.initial_maps.hypotheses`).
 
@@ -41,7 +45,7 @@ import numpy as np
 
 from czo.datasets.described import Dataset, load_dataset
 from czo.errors import DatasetError
-from czo.evaluation.evaluate import Evaluation, GroundTruth, evaluate
+from czo.evaluation.evaluate import Evaluation, GroundTruth, evaluate, ground_truth_map
 from czo.evaluation.quality import benchmark_quality
 from czo.geometry.shape import Shape, prepare_shapes
 from czo.initial_maps.features import DEFAULT_K
@@ -69,7 +73,9 @@ class BenchmarkConfig:
         ``"landmarks:L"`` (from ``L`` ground-truth landmarks, evaluated on the others) or
         ``"landmarks:L/S"`` (those landmarks on ``S`` shapes of each collection, evenly spaced
         in name order, automatic maps for the others:
-        :func:`czo.initial_maps.network.automatic_init`).
+        :func:`czo.initial_maps.network.automatic_init`) or ``"gt"`` (the dense ground
+        truth of a ``template`` dataset on every vertex,
+        :func:`czo.evaluation.evaluate.ground_truth_map`).
     methods : names known to :func:`czo.methods.make_method`.
     collections : restrict to these collections (``None``: all).
     k_init, k_final, step, n_samples : refinement schedule (paper defaults).
@@ -174,6 +180,12 @@ def _initial_maps(ds, config, names, shapes, edges) -> tuple[dict, np.ndarray | 
     idx = {n: t for t, n in enumerate(names)}
     if config.init in ds.init_map_sets:
         return {(idx[a], idx[b]): ds.init_map(config.init, a, b) for a, b in edges}, None, {}, []
+    if config.init == "gt":
+        maps = {
+            (idx[a], idx[b]): ground_truth_map(shapes[idx[a]].mesh, ds.gt_ids(a), ds.gt_ids(b))
+            for a, b in edges
+        }
+        return maps, None, {}, []
     from czo.initial_maps.network import automatic_init, init_network
 
     meshes = [s.mesh for s in shapes]
@@ -213,6 +225,13 @@ def _landmark_spec(init: str, n_shapes: int) -> tuple[int, int]:
 
 
 def _check_init(ds: Dataset, init: str) -> None:
+    if init == "gt" and init not in ds.init_map_sets:
+        if ds.gt_kind != "template":
+            raise DatasetError(
+                f'{ds.name}: --init gt needs dense ground truth (kind = "template"); this '
+                f"dataset's is {ds.gt_kind or 'missing'}: use 'landmarks:L' instead"
+            )
+        return
     ok = init in ds.init_map_sets or init == "auto"
     if init.startswith("landmarks:"):
         try:
@@ -223,8 +242,8 @@ def _check_init(ds: Dataset, init: str) -> None:
         ok = n_lm > 0 and n_marked >= 2 and ds.gt_kind is not None
     if not ok:
         raise DatasetError(
-            f"unknown --init {init!r}: use one of {ds.init_map_sets}, 'auto', 'landmarks:L' or "
-            "'landmarks:L/S' (L landmarks on S >= 2 evenly spaced shapes per collection; "
+            f"unknown --init {init!r}: use one of {ds.init_map_sets}, 'auto', 'gt', 'landmarks:L' "
+            "or 'landmarks:L/S' (L landmarks on S >= 2 evenly spaced shapes per collection; "
             "landmarks need ground truth)"
         )
 
@@ -363,7 +382,8 @@ def _run_collection(ds, coll, config, method_params, say, maps_dir) -> dict | No
     watch = Stopwatch()
     meshes = [ds.load_mesh(n) for n in names]
     # The descriptor problem of automatic and landmark maps needs its own DEFAULT_K pairs.
-    k_basis = config.k_final if config.init in ds.init_map_sets else max(config.k_final, DEFAULT_K)
+    given = config.init in ds.init_map_sets or config.init == "gt"
+    k_basis = config.k_final if given else max(config.k_final, DEFAULT_K)
     shapes = prepare_shapes(
         meshes,
         k_basis,
