@@ -173,6 +173,21 @@ def test_solved_densely_is_the_solver_latent_eigenvectors_takes():
         assert (sol.iterations == 0) == solved_densely(n, k, dense_max)
 
 
+def test_dense_solver_in_float32_gives_the_float64_eigenvectors_to_its_precision():
+    # ConsistentZoomOut's early dense solves (latent_dtype="auto") run in float32.
+    n, k, m = 12, 10, 9
+    fmaps, w = noisy_network(n, k)
+    exact = latent_eigenvectors(fmaps, w, n, k, m)
+    single = latent_eigenvectors(fmaps, w, n, k, m, dtype=np.float32)
+    assert single.iterations == 0 and single.vectors.dtype == single.values.dtype == np.float64
+    vals = np.linalg.eigvalsh(latent_block_matrix(fmaps, w, n, k))
+    np.testing.assert_allclose(single.values, vals[:m], rtol=1e-4, atol=1e-5 * vals[-1])
+    a, b = (np.vstack(s.bases()) for s in (exact, single))
+    np.testing.assert_allclose(b.T @ b, n * np.eye(m), atol=1e-4)
+    cosines = np.linalg.svd(a.T @ b / n, compute_uv=False)
+    assert 1 - 1e-6 < cosines.min() and not np.array_equal(a, b)
+
+
 def test_iterative_solver_gives_the_same_bits_on_any_number_of_threads(monkeypatch):
     # Row blocks one per core whatever n_threads, and the coarse factor and solves on one
     # BLAS thread (OpenBLAS's change with its threads): so the two readings of "select",

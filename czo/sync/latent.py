@@ -162,16 +162,20 @@ def latent_eigenvectors(
         (:class:`~czo.sync.latent_solver.LatentOperator`), the preconditioner's blocks and
         the LOBPCG workspaces.  Its sums (Gram matrices, norms), the Rayleigh-Ritz problems
         and the coarse factor are float64 whatever ``dtype``; the returned vectors too.
+        The dense solver runs in ``dtype`` as well: float32 halves its time (the
+        tridiagonal reduction of ``n k = 1000``: 0.074 against 0.15 s).
     converge : how many of the ``m`` pairs the iterative solver must converge to ``tol``
         (default ``m``); the others are returned as they stand when those have converged
-        (:func:`~czo.sync.latent_solver.lobpcg_smallest`).  The dense solver is exact.
+        (:func:`~czo.sync.latent_solver.lobpcg_smallest`).  The dense solver is exact (to
+        the precision of ``dtype``).
     """
     m = k if m is None else m
     N = n_shapes * k
     if solved_densely(n_shapes, k, dense_max):
         W = latent_block_matrix(fmaps, weights, n_shapes, k)
-        vals, vecs = sla.eigh(W, subset_by_index=[0, m - 1], driver="evr")
-        return LatentEigenvectors(vals, vecs.reshape(n_shapes, k, m), m)
+        vals, vecs = sla.eigh(W.astype(dtype), subset_by_index=[0, m - 1], driver="evr")
+        vecs = vecs.reshape(n_shapes, k, m).astype(np.float64, copy=False)
+        return LatentEigenvectors(vals.astype(np.float64, copy=False), vecs, m)
     p = min(N, m + max(8, m // 10))
     # The row blocks are one per core whatever n_threads, so the sums over them, and so
     # the result, do not depend on the threads that run them.
