@@ -162,8 +162,8 @@ def latent_eigenvectors(
         (:class:`~czo.sync.latent_solver.LatentOperator`), the preconditioner's blocks and
         the LOBPCG workspaces.  Its sums (Gram matrices, norms), the Rayleigh-Ritz problems
         and the coarse factor are float64 whatever ``dtype``; the returned vectors too.
-        The dense solver runs in ``dtype`` as well: float32 halves its time (the
-        tridiagonal reduction of ``n k = 1000``: 0.074 against 0.15 s).
+        The dense solver runs in ``dtype`` as well: float32 halves its time (one ``eigh``
+        of ``n k = 1000`` for 90 pairs: 0.074 against 0.15 s).
     converge : how many of the ``m`` pairs the iterative solver must converge to ``tol``
         (default ``m``); the others are returned as they stand when those have converged
         (:func:`~czo.sync.latent_solver.lobpcg_smallest`).  The dense solver is exact (to
