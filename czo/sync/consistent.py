@@ -198,9 +198,8 @@ class ConsistentZoomOut:
         18.14 -> 18.06), and every solve from ``n k >=`` :data:`FLOAT32_MIN_SIZE`, where
         the latent step is the largest stage; the last ones below it in float64
         (docs/benchmarks.md).  The dense solver of small networks (``n k <=
-        dense_max``) takes the same precision: its early solves in float32 run the
-        tridiagonal reduction in half the time (docs/benchmarks.md, "Latent solver,
-        session 22").
+        dense_max``) takes the same precision: each of its early solves in float32 takes
+        about half the time (docs/benchmarks.md, "Latent solver, session 22").
     seed : seed of cycle sampling.
     executor : where the per-shape and per-edge work runs: a
         :class:`concurrent.futures.Executor` (default: a thread pool over the cores, BLAS at

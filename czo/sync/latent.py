@@ -173,7 +173,7 @@ def latent_eigenvectors(
     N = n_shapes * k
     if solved_densely(n_shapes, k, dense_max):
         W = latent_block_matrix(fmaps, weights, n_shapes, k)
-        vals, vecs = sla.eigh(W.astype(dtype), subset_by_index=[0, m - 1], driver="evr")
+        vals, vecs = sla.eigh(W.astype(dtype, copy=False), subset_by_index=[0, m - 1], driver="evr")
         vecs = vecs.reshape(n_shapes, k, m).astype(np.float64, copy=False)
         return LatentEigenvectors(vals.astype(np.float64, copy=False), vecs, m)
     p = min(N, m + max(8, m // 10))
