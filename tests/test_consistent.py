@@ -578,6 +578,8 @@ def test_searches_on_every_vertex_of_large_shapes_are_pruned_to_the_same_maps(mo
     )
     pruned = czo.fit(shapes, net)
     assert len(calls) == 2 * 2 * len({tuple(sorted(e)) for e in maps})  # 2 dense steps, 2 ways
+    # The result keeps the patches: its dense maps are pruned too.
+    assert pruned.patches is not None and all(p is not None for p in pruned.patches)
     monkeypatch.setattr(consistent, "mesh_patches", lambda mesh: None)
     calls.clear()
     full = czo.fit(shapes, net)

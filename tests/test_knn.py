@@ -302,3 +302,43 @@ def test_pruned_search_refuses_what_does_not_fit(sphere_embeddings):
     for bad in ([], [1, 1], [3, 10], [-1]):
         with pytest.raises(ValueError, match="seeds"):
             patches_from_seeds(pts, np.array(bad, dtype=np.int64))
+
+
+def test_czo_result_dense_maps_are_pruned_by_the_shapes_patches(monkeypatch):
+    # With patches (set by fit for shapes of PRUNE_MIN_POINTS vertices or more) the dense
+    # maps are searches pruned by the target's patches, still the exact minimisers in
+    # float64; chosen vertices are searched in full.
+    import czo.sync.result as result_mod
+    from czo.maps.knn import patches_from_positions
+    from czo.sync.result import CZOResult
+
+    rng = np.random.default_rng(10)
+    emb = [rng.standard_normal((n, 12)) for n in (700, 650, 500)]
+    patches = [patches_from_positions(e[:, :3], len(e) // 8) for e in emb[:2]] + [None]
+    res = CZOResult(names=["a", "b", "c"], embeddings=emb, cclb=[np.eye(12)] * 3, patches=patches)
+    calls = []
+    real = result_mod.nearest_neighbors_pruned
+    monkeypatch.setattr(
+        result_mod, "nearest_neighbors_pruned", lambda *a, **k: calls.append(1) or real(*a, **k)
+    )
+    edges = [(0, 1), (1, 0), (2, 0), (1, 2)]
+    maps = res.edge_maps(edges, dtype=np.float64)
+    # (0, 1) both ways pruned, (2, 0) by S_0's patches; S_2 has none to prune (1, 2).
+    assert len(calls) == 3
+    calls.clear()
+    res.p2p_pair(0, 2)  # one shape without patches: one score matrix both ways
+    assert not calls
+    for i, j in edges:
+        np.testing.assert_array_equal(maps[(i, j)], brute(emb[i], emb[j]))
+    calls.clear()
+    verts = np.array([3, 0, 699])
+    np.testing.assert_array_equal(
+        res.p2p(0, 1, vertices=verts, dtype=np.float64), brute(emb[0][verts], emb[1])
+    )
+    assert not calls
+    with pytest.raises(ValueError, match="shape 'b' has patches of 700 vertices"):
+        CZOResult(
+            names=["a", "b"], embeddings=emb[:2], cclb=[np.eye(12)] * 2, patches=patches[:1] * 2
+        )
+    with pytest.raises(ValueError, match="2 patches for 3 shapes"):
+        CZOResult(names=["a", "b", "c"], embeddings=emb, cclb=[np.eye(12)] * 3, patches=patches[:2])

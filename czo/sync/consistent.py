@@ -363,10 +363,10 @@ class ConsistentZoomOut:
             # a network where they dominate: the hybrid, the smaller worst case, runs alone.
             truncations = _SELECT_BETWEEN if small else ("hybrid",)
         runs = [_Run(t) for t in truncations]
-        # Surface patches prune the searches on every vertex (by the runner, once per shape;
-        # None for shapes where the full search is faster: mesh_patches).
-        dense_steps = first_dense < len(ks)
-        patches = [run.submit(mesh_patches, s.mesh) if dense_steps else None for s in shapes]
+        # Surface patches prune the searches on every vertex and the result's dense maps (by
+        # the runner, once per shape; None for shapes where the full search is faster:
+        # mesh_patches).
+        patches = [run.submit(mesh_patches, s.mesh) for s in shapes]
         # Both runs of "select" compare before the searches on every vertex, their main cost.
         compare_at = min(max(first_dense - 1, 0), len(ks) - 1)
         selection: dict[str, float] = {}
@@ -437,6 +437,7 @@ class ConsistentZoomOut:
             cclb=r.Ys,
             history=r.history,
             params=params,
+            patches=run.gather(patches),
         )
 
     def _refine(

@@ -35,7 +35,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from czo.errors import NetworkError
-from czo.geometry.shape import Shape
+from czo.geometry.shape import Shape, mesh_patches
 from czo.maps.convert import check_gram, check_p2p
 from czo.maps.knn import nearest_neighbors
 from czo.sync.consistent import CZOResult, IterationRecord
@@ -91,7 +91,8 @@ def extend_result(
     CZOResult
         ``names``, ``embeddings`` and ``cclb`` with the new shape last (``Psi_new (n_new, m)``,
         ``Y_new (K, m)``); ``history`` is the collection's followed by one record per
-        dimension of this step (stage ``"extend"``); ``params`` gain ``"extended"``.
+        dimension of this step (stage ``"extend"``); ``params`` gain ``"extended"``;
+        ``patches`` the collection's and the new shape's, where the collection had them.
     """
     maps_from_new = dict(maps_from_new or {})
     maps_to_new = dict(maps_to_new or {})
@@ -154,4 +155,5 @@ def extend_result(
         cclb=[*result.cclb, y],
         history=[*result.history, *history],
         params=params,
+        patches=None if result.patches is None else [*result.patches, mesh_patches(new.mesh)],
     )

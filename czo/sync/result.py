@@ -15,7 +15,7 @@ import numpy as np
 
 from czo.errors import ResultError
 from czo.maps.convert import p2p_from_embeddings
-from czo.maps.knn import mutual_nearest_neighbors
+from czo.maps.knn import Patches, mutual_nearest_neighbors, nearest_neighbors_pruned
 from czo.maps.network import shape_index
 
 __all__ = ["IterationRecord", "CZOResult"]
@@ -58,6 +58,17 @@ class CZOResult:
         consistent latent basis, orthonormalised per shape when ``params["orthonormalize"]``
     history : one :class:`IterationRecord` per dimension
     params : the parameters used
+    patches : per shape the surface patches of its vertices
+        (:func:`czo.geometry.shape.mesh_patches`; ``None`` for a shape below
+        :data:`czo.maps.knn.PRUNE_MIN_POINTS` vertices), or ``None``.  Set by
+        :meth:`ConsistentZoomOut.fit <czo.sync.consistent.ConsistentZoomOut.fit>` and not
+        written to the result file.  With them the dense maps of :meth:`p2p`,
+        :meth:`p2p_pair` and :meth:`edge_maps` are searches pruned by the target's patches
+        (:func:`czo.maps.knn.nearest_neighbors_pruned`): the minimisers of the full search
+        in float64, and in float32 up to near-ties (8 of 150029 images of camel_gallop's 30
+        output maps); 1.4x faster for a pair of 5k-vertex shapes, 4.5x for 20k and 80k
+        (docs/benchmarks.md, "Pruned output maps").  A result read from a file has none
+        and searches in full.
     """
 
     kind: ClassVar[str] = "embeddings"
@@ -67,6 +78,21 @@ class CZOResult:
     cclb: list[np.ndarray]
     history: list[IterationRecord] = field(default_factory=list)
     params: dict = field(default_factory=dict)
+    patches: list[Patches | None] | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.patches is None:
+            return
+        if len(self.patches) != len(self.embeddings):
+            raise ValueError(
+                f"CZOResult: {len(self.patches)} patches for {len(self.embeddings)} shapes"
+            )
+        for name, p, emb in zip(self.names, self.patches, self.embeddings, strict=True):
+            if p is not None and p.n_points != emb.shape[0]:
+                raise ValueError(
+                    f"CZOResult: shape {name!r} has patches of {p.n_points} vertices for an "
+                    f"embedding of {emb.shape[0]} rows"
+                )
 
     def index(self, shape: int | str) -> int:
         """Position of a shape given by index or name."""
@@ -94,10 +120,35 @@ class CZOResult:
         in ``dtype``: float32 by default (the precision the result file stores the
         embeddings in; twice as fast as float64, and measured harmless: docs/benchmarks.md,
         "bench-peers"), ``np.float64`` for the exact minimiser of the stored embeddings.
+        The dense map is pruned by ``S_j``'s :attr:`patches` where it has them; chosen
+        ``vertices`` are searched in full, so in float32 their images may differ from the
+        dense map's rows at near-ties.
         """
         a, b = self.index(i), self.index(j)
-        emb_i = self.embeddings[a] if vertices is None else self.embeddings[a][vertices]
-        return p2p_from_embeddings(emb_i, self.embeddings[b], n_jobs=n_jobs, dtype=dtype)
+        if vertices is not None:
+            emb_i = self.embeddings[a][vertices]
+            return p2p_from_embeddings(emb_i, self.embeddings[b], n_jobs=n_jobs, dtype=dtype)
+        return self._dense(a, b, n_jobs, dtype)
+
+    def _patches(self, a: int) -> Patches | None:
+        return None if self.patches is None else self.patches[a]
+
+    def _dense(self, a: int, b: int, n_jobs: int | None, dtype: type) -> np.ndarray:
+        """Dense ``T_ab``, pruned by ``S_b``'s patches (queries in ``S_a``'s patch order)."""
+        pb = self._patches(b)
+        if pb is None:
+            return p2p_from_embeddings(
+                self.embeddings[a], self.embeddings[b], n_jobs=n_jobs, dtype=dtype
+            )
+        pa = self._patches(a)
+        return nearest_neighbors_pruned(
+            self.embeddings[a],
+            self.embeddings[b],
+            pb,
+            query_order=None if pa is None else pa.order,
+            dtype=dtype,
+            n_jobs=n_jobs,
+        )
 
     def p2p_pair(
         self,
@@ -113,9 +164,13 @@ class CZOResult:
         arithmetic of ``p2p(i, j)`` and ``p2p(j, i)``.  The scores are rounded in another
         order than :meth:`p2p`'s, so in float32 a near-tie can go the other way (measured
         on camel_gallop and TOSCA_r horse: docs/benchmarks.md, "Closing the distance");
-        ``dtype=np.float64`` gives the exact minimisers both ways.
+        ``dtype=np.float64`` gives the exact minimisers both ways.  Between two shapes with
+        :attr:`patches` it is two pruned searches instead (:meth:`p2p` both ways: 1.4x
+        faster at 5k vertices, 4.5x at 20k).
         """
         a, b = self.index(i), self.index(j)
+        if self._patches(a) is not None and self._patches(b) is not None:
+            return self._dense(a, b, n_jobs, dtype), self._dense(b, a, n_jobs, dtype)
         return mutual_nearest_neighbors(
             self.embeddings[a], self.embeddings[b], dtype=dtype, n_jobs=n_jobs
         )
