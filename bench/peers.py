@@ -376,8 +376,11 @@ def _pyfm_runs(label, mode, inputs, workdir, tag, args):
     }, raws[best]
 
 
-def profile(entry: dict, bandwidth: float) -> dict:
-    """czo's seconds per stage (summed over the dimensions) beside each stage's floor."""
+def profile(entry: dict, bandwidth: float, gemm_flops: float) -> dict:
+    """czo's seconds per stage (summed over the dimensions) beside each stage's floor, at
+    :data:`PEAK_FLOPS` (the project machine's quiet float64 GEMM on both cores) and at
+    ``gemm_flops`` (this run's measured GEMM), so that a slower machine's stages are not
+    read as far from their floor."""
     from czo.sync.voting import three_cycles
 
     raw, desc = entry["_czo_raw"], entry["_desc"]
@@ -394,6 +397,7 @@ def profile(entry: dict, bandwidth: float) -> dict:
     select = "select" in stages
     work = stage_work(desc["n_vertices"], N_SAMPLES, edges, desc["edges"], ks, n_cyc, select=select)
     floors = stage_floors(work, bandwidth=bandwidth)
+    here = stage_floors(work, peak_flops=gemm_flops, bandwidth=bandwidth)
     rows = {}
     for stage in STAGES:
         flops, nbytes = work[stage]
@@ -404,6 +408,8 @@ def profile(entry: dict, bandwidth: float) -> dict:
             "gbyte": nbytes / 1e9,
             "floor_s": floors[stage],
             "x_floor": sec / floors[stage] if floors[stage] > 0 else None,
+            "floor_measured_s": here[stage],
+            "x_floor_measured": sec / here[stage] if here[stage] > 0 else None,
         }
     fit_total = float(raw["fit_wall_s"])
     rows["other (untimed in fit)"] = {
@@ -412,6 +418,8 @@ def profile(entry: dict, bandwidth: float) -> dict:
         "gbyte": None,
         "floor_s": None,
         "x_floor": None,
+        "floor_measured_s": None,
+        "x_floor_measured": None,
     }
     return {
         "n_cycles_per_k": n_cyc,
@@ -495,16 +503,19 @@ def write_markdown(report: dict, path: Path) -> None:
             "",
             f"czo CZO-iso stages on {label} (summed over the {p['n_iterations']} iterations; "
             "floor = max(flops /"
-            f" {PEAK_FLOPS / 1e9:.0f} GFLOP/s, bytes / {m['bandwidth_gbs']:.1f} GB/s); "
+            f" {PEAK_FLOPS / 1e9:.0f} GFLOP/s, bytes / {m['bandwidth_gbs']:.1f} GB/s), and"
+            f" at this run's measured {m['gemm_gflops']:.0f} GFLOP/s; "
             f"{p['n_cycles_per_k']} 3-cycles per dimension):",
             "",
-            "| stage | seconds | GFLOP | GB | floor (s) | x floor |",
-            "|---|---|---|---|---|---|",
+            "| stage | seconds | GFLOP | GB | floor (s) | x floor | floor here (s) "
+            "| x floor here |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for stage, r in p["stages"].items():
             lines.append(
                 f"| {stage} | {r['seconds']:.3f} | {_fmt(r['gflop'], 2)} | {_fmt(r['gbyte'], 2)} "
-                f"| {_fmt(r['floor_s'], 3)} | {_fmt(r['x_floor'], 1)} |"
+                f"| {_fmt(r['floor_s'], 3)} | {_fmt(r['x_floor'], 1)} "
+                f"| {_fmt(r['floor_measured_s'], 3)} | {_fmt(r['x_floor_measured'], 1)} |"
             )
     path.write_text("\n".join(lines) + "\n")
 
@@ -558,7 +569,8 @@ def main(argv: list[str] | None = None) -> None:
             continue
         entry = compare(label, folder, init, coll, args, workdir)
         if profiled:
-            report["profile"][label] = profile(entry, bandwidth)
+            gemm = report["machine"]["gemm_gflops"] * 1e9
+            report["profile"][label] = profile(entry, bandwidth, gemm)
         entry.pop("_czo_raw")
         entry.pop("_desc")
         report["datasets"][label] = entry
