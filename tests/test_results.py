@@ -223,6 +223,49 @@ def test_latent_iterations_round_trip_and_older_files_read_none(fitted, tmp_path
         read_result(short)
 
 
+def test_patches_round_trip_and_damaged_or_older_files(fitted, tmp_path):
+    from czo.maps.knn import patches_from_positions
+
+    result, _, meta = fitted
+    pats = [
+        None if t == 2 else patches_from_positions(e[:, :3], len(e) // 8)
+        for t, e in enumerate(result.embeddings)
+    ]
+    good = save_result(replace(result, patches=pats), tmp_path / "r.npz", meta)
+    back = read_result(good)[0]
+    assert back.patches[2] is None
+    for got, want in zip(back.patches, pats, strict=True):
+        if want is not None:
+            for key in ("order", "starts", "reps"):
+                np.testing.assert_array_equal(getattr(got, key), getattr(want, key))
+    # The patches read back index the stored embeddings: pruned float64 searches give the
+    # full search's minimisers.
+    full = replace(back, patches=None)
+    for i, j in [(0, 1), (1, 0), (2, 3), (3, 2)]:
+        np.testing.assert_array_equal(
+            back.p2p(i, j, dtype=np.float64), full.p2p(i, j, dtype=np.float64)
+        )
+    # Written before the keys existed (or without patches): searched in full.
+    keys = ("patch_shapes", "patch_counts", "patch_order", "patch_starts", "patch_reps")
+    old = tmp_path / "old.npz"
+    _rewrite(good, old, **dict.fromkeys(keys))
+    assert read_result(old)[0].patches is None
+    assert read_result(save_result(result, tmp_path / "none.npz", meta))[0].patches == [None] * 4
+    with np.load(good) as z:
+        order, reps = z["patch_order"].copy(), z["patch_reps"]
+    order[1] = order[0]  # shape 0's order is no permutation
+    bad = tmp_path / "bad.npz"
+    _rewrite(good, bad, patch_order=order)
+    with pytest.raises(ResultError, match="patches of shape 'shape_00'"):
+        read_result(bad)
+    _rewrite(good, bad, patch_reps=reps[:-1])
+    with pytest.raises(ResultError, match="patch arrays of the wrong size"):
+        read_result(bad)
+    _rewrite(good, bad, patch_counts=None)
+    with pytest.raises(ResultError, match="patch_counts missing"):
+        read_result(bad)
+
+
 def test_atomic_write_leaves_no_temporary_file(fitted, tmp_path, monkeypatch):
     result, _, meta = fitted
     path = tmp_path / "r.npz"

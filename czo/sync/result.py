@@ -61,14 +61,14 @@ class CZOResult:
     patches : per shape the surface patches of its vertices
         (:func:`czo.geometry.shape.mesh_patches`; ``None`` for a shape below
         :data:`czo.maps.knn.PRUNE_MIN_POINTS` vertices), or ``None``.  Set by
-        :meth:`ConsistentZoomOut.fit <czo.sync.consistent.ConsistentZoomOut.fit>` and not
-        written to the result file.  With them the dense maps of :meth:`p2p`,
-        :meth:`p2p_pair` and :meth:`edge_maps` are searches pruned by the target's patches
-        (:func:`czo.maps.knn.nearest_neighbors_pruned`): the minimisers of the full search
-        in float64, and in float32 up to near-ties (8 of 150029 images of camel_gallop's 30
-        output maps); 1.4x faster for a pair of 5k-vertex shapes, 4.5x for 20k and 80k
-        (docs/benchmarks.md, "Pruned output maps").  A result read from a file has none
-        and searches in full.
+        :meth:`ConsistentZoomOut.fit <czo.sync.consistent.ConsistentZoomOut.fit>` and kept in
+        the result file (``patch_*`` keys, docs/results.md).  With them the dense maps of
+        :meth:`p2p`, :meth:`p2p_pair` and :meth:`edge_maps` are searches pruned by the
+        target's patches (:func:`czo.maps.knn.nearest_neighbors_pruned`): the minimisers of
+        the full search in float64, and in float32 up to near-ties (8 of 150029 images of
+        camel_gallop's 30 output maps); 1.4x faster for a pair of 5k-vertex shapes, 4.5x for
+        20k and 80k (docs/benchmarks.md, "Pruned output maps").  Without them (a file written before
+        the keys) every dense map is searched in full.
     """
 
     kind: ClassVar[str] = "embeddings"
@@ -215,13 +215,15 @@ class CZOResult:
         return tot
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """``vertex_offsets``, ``embeddings`` (float32), ``cclb`` and the ``history_*`` keys."""
+        """``vertex_offsets``, ``embeddings`` (float32), ``cclb``, the ``history_*`` keys and,
+        with :attr:`patches`, the ``patch_*`` keys."""
         offsets = np.concatenate([[0], np.cumsum(self.n_vertices)]).astype(np.int64)
         return {
             "vertex_offsets": offsets,
             "embeddings": np.vstack(self.embeddings).astype(np.float32),
             "cclb": np.stack(self.cclb).astype(np.float64),
             **_history_arrays(self.history),
+            **_patch_arrays(self.patches),
         }
 
     @classmethod
@@ -237,7 +239,8 @@ class CZOResult:
         """The result of :meth:`to_arrays`'s arrays (embeddings back as float64).
 
         Files of format version 1 stored the functional edge of each weight: read back
-        keyed by the point-wise edge like later versions.
+        keyed by the point-wise edge like later versions.  Files without the ``patch_*``
+        keys (written before them, or of results without patches) give ``patches=None``.
         """
         n = np.asarray(n_vertices)
         offsets = arrays["vertex_offsets"]
@@ -261,7 +264,63 @@ class CZOResult:
             cclb=list(cclb),
             history=_history(arrays, format_version),
             params=params,
+            patches=_patches_from_arrays(arrays, list(names), n),
         )
+
+
+def _patch_arrays(patches: list[Patches | None] | None) -> dict[str, np.ndarray]:
+    """The ``patch_*`` keys (docs/results.md): each shape's :class:`Patches` arrays, one
+    after the other, for the shapes that have them; none without patches."""
+    if patches is None:
+        return {}
+    held = [(t, p) for t, p in enumerate(patches) if p is not None]
+
+    def cat(parts: list[np.ndarray]) -> np.ndarray:
+        return np.concatenate([np.zeros(0, np.int32), *parts]).astype(np.int32)
+
+    return {
+        "patch_shapes": np.array([t for t, _ in held], dtype=np.int64),
+        "patch_counts": np.array([p.n_patches for _, p in held], dtype=np.int64),
+        "patch_order": cat([p.order for _, p in held]),
+        "patch_starts": cat([p.starts for _, p in held]),
+        "patch_reps": cat([p.reps for _, p in held]),
+    }
+
+
+def _patches_from_arrays(
+    arrays: Mapping[str, np.ndarray], names: list[str], n_vertices: np.ndarray
+) -> list[Patches | None] | None:
+    """:func:`_patch_arrays` read back; ``ResultError`` naming the shape if they are damaged."""
+    keys = ("patch_shapes", "patch_counts", "patch_order", "patch_starts", "patch_reps")
+    if keys[0] not in arrays:
+        return None
+    missing = [k for k in keys if k not in arrays]
+    if missing:
+        raise ResultError(f"corrupt result file: {', '.join(missing)} missing beside patch_shapes")
+    shapes, counts, order, starts, reps = (np.asarray(arrays[k]).ravel() for k in keys)
+    n = len(names)
+    if (
+        shapes.size != counts.size
+        or np.unique(shapes).size != shapes.size
+        or (shapes < 0).any()
+        or (shapes >= n).any()
+        or (counts < 1).any()
+    ):
+        raise ResultError("corrupt result file: patch_shapes / patch_counts do not match shapes")
+    sizes = np.asarray(n_vertices)[shapes]
+    if order.size != sizes.sum() or starts.size != (counts + 1).sum() or reps.size != counts.sum():
+        raise ResultError("corrupt result file: patch arrays of the wrong size")
+    out: list[Patches | None] = [None] * n
+    o = s = r = 0
+    for t, c, size in zip(shapes.tolist(), counts.tolist(), sizes.tolist(), strict=True):
+        try:
+            out[t] = Patches(order[o : o + size], starts[s : s + c + 1], reps[r : r + c])
+        except ValueError as exc:
+            raise ResultError(
+                f"corrupt result file: patches of shape {names[t]!r}: {exc}"
+            ) from None
+        o, s, r = o + size, s + c + 1, r + c
+    return out
 
 
 def _history_arrays(history: list[IterationRecord]) -> dict[str, np.ndarray]:
