@@ -173,7 +173,7 @@ def czo_worker(mode: str, inputs: str, out: str) -> None:
     fast = FAST_PARAMS if mode == "network-fast" else {}
     res = ConsistentZoomOut(iso=True, seed=SEED, **sched, **fast).fit(shapes, network)
     fit_wall = time.perf_counter() - t0
-    by_edge = res.edge_maps(edges)  # both directions of a pair from one score matrix
+    by_edge = res.edge_maps(edges)  # both directions of a pair at once (pruned by patches)
     maps = [by_edge[e] for e in edges]
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     stages = sorted({s for rec in res.history for s in rec.seconds})

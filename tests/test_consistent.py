@@ -8,6 +8,7 @@ from czo.baselines import ICSM, FunctionalMapNetwork
 from czo.datasets.synthetic import make_collection
 from czo.evaluation.metrics import bijectivity_error, cycle_error
 from czo.geometry.shape import Shape, prepare_shapes
+from czo.io.results import ResultMeta, load_result, save_result
 from czo.maps.convert import fmap_from_p2p, pinv_mass
 from czo.maps.network import MapNetwork
 from czo.parallel import n_cores
@@ -556,7 +557,9 @@ def test_output_maps_in_float32_match_the_exact_float64_search(collection, refin
     )
 
 
-def test_searches_on_every_vertex_of_large_shapes_are_pruned_to_the_same_maps(monkeypatch):
+def test_searches_on_every_vertex_of_large_shapes_are_pruned_to_the_same_maps(
+    monkeypatch, tmp_path
+):
     # Shapes above PRUNE_MIN_POINTS: the searches on every vertex (dense_last and the final
     # iterations) run pruned by the shapes' patches; without patches (the small-shape path,
     # one score matrix both ways) the refinement is the same up to float32 near-ties.
@@ -578,8 +581,13 @@ def test_searches_on_every_vertex_of_large_shapes_are_pruned_to_the_same_maps(mo
     )
     pruned = czo.fit(shapes, net)
     assert len(calls) == 2 * 2 * len({tuple(sorted(e)) for e in maps})  # 2 dense steps, 2 ways
-    # The result keeps the patches: its dense maps are pruned too.
+    # The result keeps the patches, also through its file: its dense maps are pruned too.
     assert pruned.patches is not None and all(p is not None for p in pruned.patches)
+    meta = ResultMeta.from_meshes(coll.meshes, [None] * len(coll.meshes), net.edges)
+    back = load_result(save_result(pruned, tmp_path / "r.npz", meta))
+    for got, want in zip(back.patches, pruned.patches, strict=True):
+        np.testing.assert_array_equal(got.order, want.order)
+        np.testing.assert_array_equal(got.reps, want.reps)
     monkeypatch.setattr(consistent, "mesh_patches", lambda mesh: None)
     calls.clear()
     full = czo.fit(shapes, net)

@@ -264,6 +264,14 @@ def test_patches_round_trip_and_damaged_or_older_files(fitted, tmp_path):
     _rewrite(good, bad, patch_counts=None)
     with pytest.raises(ResultError, match="patch_counts missing"):
         read_result(bad)
+    _rewrite(good, bad, patch_shapes=None)
+    with pytest.raises(ResultError, match="patch_shapes missing"):
+        read_result(bad)
+    with np.load(good) as z:
+        counts = z["patch_counts"].astype(np.float64)
+    _rewrite(good, bad, patch_counts=counts)
+    with pytest.raises(ResultError, match="patch_counts must be a 1-D integer array"):
+        read_result(bad)
 
 
 def test_atomic_write_leaves_no_temporary_file(fitted, tmp_path, monkeypatch):

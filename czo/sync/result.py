@@ -131,10 +131,12 @@ class CZOResult:
         return self._dense(a, b, n_jobs, dtype)
 
     def _patches(self, a: int) -> Patches | None:
+        """Shape ``a``'s :attr:`patches`, ``None`` where it or the result has none."""
         return None if self.patches is None else self.patches[a]
 
     def _dense(self, a: int, b: int, n_jobs: int | None, dtype: type) -> np.ndarray:
-        """Dense ``T_ab``, pruned by ``S_b``'s patches (queries in ``S_a``'s patch order)."""
+        """Dense ``T_ab`` (int64 ``(n_a,)``), pruned by ``S_b``'s patches (queries in
+        ``S_a``'s patch order) where it has them."""
         pb = self._patches(b)
         if pb is None:
             return p2p_from_embeddings(
@@ -158,7 +160,8 @@ class CZOResult:
         n_jobs: int | None = None,
         dtype: type = np.float32,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Both dense maps of a pair, ``(T_ij (n_i,), T_ji (n_j,))``, from one score matrix.
+        """Both dense maps of a pair, ``(T_ij (n_i,), T_ji (n_j,))``: from one score matrix,
+        or two pruned searches between shapes with :attr:`patches`.
 
         Eq. (5) both ways (:func:`czo.maps.knn.mutual_nearest_neighbors`): half the
         arithmetic of ``p2p(i, j)`` and ``p2p(j, i)``.  The scores are rounded in another
@@ -183,8 +186,9 @@ class CZOResult:
         dtype: type = np.float32,
     ) -> dict[tuple[int, int], np.ndarray]:
         """Dense maps ``{(i, j): T_ij (n_i,)}`` of the point-wise ``edges`` (shape indices):
-        a pair with both directions among them from one score matrix (:meth:`p2p_pair`),
-        a single direction by :meth:`p2p`."""
+        a pair with both directions among them by :meth:`p2p_pair` (one score matrix, or
+        two pruned searches between shapes with :attr:`patches`), a single direction by
+        :meth:`p2p`."""
         wanted = {(int(i), int(j)) for i, j in edges}
         out: dict[tuple[int, int], np.ndarray] = {}
         for i, j in sorted(wanted):
@@ -292,12 +296,19 @@ def _patches_from_arrays(
 ) -> list[Patches | None] | None:
     """:func:`_patch_arrays` read back; ``ResultError`` naming the shape if they are damaged."""
     keys = ("patch_shapes", "patch_counts", "patch_order", "patch_starts", "patch_reps")
-    if keys[0] not in arrays:
+    present = [k for k in keys if k in arrays]
+    if not present:
         return None
-    missing = [k for k in keys if k not in arrays]
-    if missing:
-        raise ResultError(f"corrupt result file: {', '.join(missing)} missing beside patch_shapes")
-    shapes, counts, order, starts, reps = (np.asarray(arrays[k]).ravel() for k in keys)
+    if len(present) < len(keys):
+        missing = ", ".join(k for k in keys if k not in arrays)
+        raise ResultError(f"corrupt result file: {missing} missing beside {', '.join(present)}")
+    values = [np.asarray(arrays[k]) for k in keys]
+    for k, v in zip(keys, values, strict=True):
+        if v.ndim != 1 or not np.issubdtype(v.dtype, np.integer):
+            raise ResultError(
+                f"corrupt result file: {k} must be a 1-D integer array, got {v.dtype} {v.shape}"
+            )
+    shapes, counts, order, starts, reps = (v.astype(np.int64) for v in values)
     n = len(names)
     if (
         shapes.size != counts.size
