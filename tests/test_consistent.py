@@ -575,9 +575,9 @@ def test_searches_on_every_vertex_of_large_shapes_are_pruned_to_the_same_maps(
         iso=True, k_init=10, k_final=30, step=10, final_iterations=1, latent_truncation="hybrid"
     )
     calls = []
-    real = consistent.nearest_neighbors_pruned
+    real = knn.nearest_neighbors_pruned
     monkeypatch.setattr(
-        consistent, "nearest_neighbors_pruned", lambda *a, **k: calls.append(1) or real(*a, **k)
+        knn, "nearest_neighbors_pruned", lambda *a, **k: calls.append(1) or real(*a, **k)
     )
     pruned = czo.fit(shapes, net)
     assert len(calls) == 2 * 2 * len({tuple(sorted(e)) for e in maps})  # 2 dense steps, 2 ways

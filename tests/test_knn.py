@@ -308,6 +308,7 @@ def test_czo_result_dense_maps_are_pruned_by_the_shapes_patches(monkeypatch):
     # With patches (set by fit for shapes of PRUNE_MIN_POINTS vertices or more) the dense
     # maps are searches pruned by the target's patches, still the exact minimisers in
     # float64; chosen vertices are searched in full.
+    import czo.maps.knn as knn_mod
     import czo.sync.result as result_mod
     from czo.maps.knn import patches_from_positions
     from czo.sync.result import CZOResult
@@ -318,9 +319,10 @@ def test_czo_result_dense_maps_are_pruned_by_the_shapes_patches(monkeypatch):
     res = CZOResult(names=["a", "b", "c"], embeddings=emb, cclb=[np.eye(12)] * 3, patches=patches)
     calls = []
     real = result_mod.nearest_neighbors_pruned
-    monkeypatch.setattr(
-        result_mod, "nearest_neighbors_pruned", lambda *a, **k: calls.append(1) or real(*a, **k)
-    )
+    for module in (result_mod, knn_mod):  # single directions, and pairs both ways
+        monkeypatch.setattr(
+            module, "nearest_neighbors_pruned", lambda *a, **k: calls.append(1) or real(*a, **k)
+        )
     edges = [(0, 1), (1, 0), (2, 0), (1, 2)]
     maps = res.edge_maps(edges, dtype=np.float64)
     # (0, 1) both ways pruned, (2, 0) by S_0's patches; S_2 has none to prune (1, 2).
@@ -342,3 +344,23 @@ def test_czo_result_dense_maps_are_pruned_by_the_shapes_patches(monkeypatch):
         )
     with pytest.raises(ValueError, match="2 patches for 3 shapes"):
         CZOResult(names=["a", "b", "c"], embeddings=emb, cclb=[np.eye(12)] * 3, patches=patches[:2])
+
+
+def test_mutual_pruned_search_is_both_exact_maps_with_or_without_patches(monkeypatch):
+    import czo.maps.knn as knn_mod
+    from czo.maps.knn import mutual_nearest_neighbors_pruned, patches_from_positions
+
+    rng = np.random.default_rng(11)
+    X, Y = rng.standard_normal((600, 10)), rng.standard_normal((450, 10))
+    px, py = (patches_from_positions(P[:, :3], len(P) // 8) for P in (X, Y))
+    calls = []
+    real = knn_mod.nearest_neighbors_pruned
+    monkeypatch.setattr(
+        knn_mod, "nearest_neighbors_pruned", lambda *a, **k: calls.append(1) or real(*a, **k)
+    )
+    for patches, pruned in (((px, py), 2), ((px, None), 0), ((None, py), 0)):
+        calls.clear()
+        x_to_y, y_to_x = mutual_nearest_neighbors_pruned(X, Y, *patches, dtype=np.float64)
+        assert len(calls) == pruned
+        np.testing.assert_array_equal(x_to_y, brute(X, Y))
+        np.testing.assert_array_equal(y_to_x, brute(Y, X))

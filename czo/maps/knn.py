@@ -38,6 +38,7 @@ __all__ = [
     "nearest_neighbors_checked",
     "nearest_neighbors_pruned",
     "mutual_nearest_neighbors",
+    "mutual_nearest_neighbors_pruned",
 ]
 
 # A 256 x 1024 score block, 2 MiB in float64: in a core's L2 for the argmin pass (retuned on
@@ -603,3 +604,45 @@ def nearest_neighbors_pruned(
         for b0 in starts_q:
             block(b0)
     return idx
+
+
+def mutual_nearest_neighbors_pruned(
+    X: np.ndarray,
+    Y: np.ndarray,
+    patches_x: Patches | None,
+    patches_y: Patches | None,
+    *,
+    dtype: type = np.float32,
+    n_jobs: int | None = 1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest neighbours both ways between two point sets that may have :class:`Patches`.
+
+    With patches on both sides, a search each way pruned by the other side's patches, the
+    queries in their own patch order (:func:`nearest_neighbors_pruned`; for camel_gallop's
+    5k-vertex embeddings the two took 75 ms against one score matrix's 99 ms:
+    docs/benchmarks.md, "Pruned nearest neighbours"); otherwise one score matrix both ways
+    (:func:`mutual_nearest_neighbors`).  The same minimisers in float64; in float32 the two
+    ways may break near-ties differently.
+
+    Parameters
+    ----------
+    X : (n_x, d), Y : (n_y, d)
+    patches_x, patches_y : :class:`Patches` of the rows of ``X`` and ``Y``, or ``None``.
+    dtype : arithmetic of the scores, np.float32 (default) or np.float64.
+    n_jobs : threads, as in :func:`nearest_neighbors_pruned`.
+
+    Returns
+    -------
+    x_to_y : (n_x,) int64
+    y_to_x : (n_y,) int64
+    """
+    if patches_x is None or patches_y is None:
+        return mutual_nearest_neighbors(X, Y, dtype=dtype, n_jobs=n_jobs)
+    return (
+        nearest_neighbors_pruned(
+            X, Y, patches_y, query_order=patches_x.order, dtype=dtype, n_jobs=n_jobs
+        ),
+        nearest_neighbors_pruned(
+            Y, X, patches_x, query_order=patches_y.order, dtype=dtype, n_jobs=n_jobs
+        ),
+    )

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from czo.geometry.shape import Shape, mesh_patches
-from czo.maps.knn import Patches, mutual_nearest_neighbors, nearest_neighbors_pruned
+from czo.maps.knn import Patches, mutual_nearest_neighbors, mutual_nearest_neighbors_pruned
 from czo.maps.network import MapNetwork, check_fit_inputs
 from czo.memory import keep_freed_memory
 from czo.parallel import Runner, blas_threads, pool_threads, run_tasks, runner_for
@@ -687,20 +687,9 @@ def _pair_maps(emb_a: np.ndarray, emb_b: np.ndarray, dtype: type) -> tuple[np.nd
 def _pair_maps_dense(
     emb_a: np.ndarray, emb_b: np.ndarray, patches_a: Patches | None, patches_b: Patches | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_pair_maps` on every vertex in float32; between two shapes with surface
-    patches (:func:`mesh_patches`) each direction is a search pruned by the other shape's
-    (:func:`nearest_neighbors_pruned`; for camel_gallop's 5k-vertex embeddings the two took
-    75 ms against one score matrix's 99 ms: docs/benchmarks.md)."""
-    if patches_a is None or patches_b is None:
-        return _pair_maps(emb_a, emb_b, np.float32)
-    return (
-        nearest_neighbors_pruned(
-            emb_a, emb_b, patches_b, query_order=patches_a.order, dtype=np.float32
-        ),
-        nearest_neighbors_pruned(
-            emb_b, emb_a, patches_a, query_order=patches_b.order, dtype=np.float32
-        ),
-    )
+    """:func:`_pair_maps` on every vertex in float32, pruned where both shapes have surface
+    patches (:func:`mesh_patches`, :func:`mutual_nearest_neighbors_pruned`)."""
+    return mutual_nearest_neighbors_pruned(emb_a, emb_b, patches_a, patches_b)
 
 
 def _encode_given(

@@ -15,7 +15,7 @@ import numpy as np
 
 from czo.errors import ResultError
 from czo.maps.convert import p2p_from_embeddings
-from czo.maps.knn import Patches, mutual_nearest_neighbors, nearest_neighbors_pruned
+from czo.maps.knn import Patches, mutual_nearest_neighbors_pruned, nearest_neighbors_pruned
 from czo.maps.network import shape_index
 
 __all__ = ["IterationRecord", "CZOResult"]
@@ -67,8 +67,8 @@ class CZOResult:
         target's patches (:func:`czo.maps.knn.nearest_neighbors_pruned`): the minimisers of
         the full search in float64, and in float32 up to near-ties (8 of 150029 images of
         camel_gallop's 30 output maps); 1.4x faster for a pair of 5k-vertex shapes, 4.5x for
-        20k and 80k (docs/benchmarks.md, "Pruned output maps").  Without them (a file written before
-        the keys) every dense map is searched in full.
+        20k and 80k (docs/benchmarks.md, "Pruned output maps").  Without them (a file
+        written before the keys) every dense map is searched in full.
     """
 
     kind: ClassVar[str] = "embeddings"
@@ -172,10 +172,13 @@ class CZOResult:
         faster at 5k vertices, 4.5x at 20k).
         """
         a, b = self.index(i), self.index(j)
-        if self._patches(a) is not None and self._patches(b) is not None:
-            return self._dense(a, b, n_jobs, dtype), self._dense(b, a, n_jobs, dtype)
-        return mutual_nearest_neighbors(
-            self.embeddings[a], self.embeddings[b], dtype=dtype, n_jobs=n_jobs
+        return mutual_nearest_neighbors_pruned(
+            self.embeddings[a],
+            self.embeddings[b],
+            self._patches(a),
+            self._patches(b),
+            dtype=dtype,
+            n_jobs=n_jobs,
         )
 
     def edge_maps(
