@@ -16,7 +16,8 @@ name                    estimator                                       ignores
 ``"czo-iso-literal"``   :class:`czo.sync.consistent.ConsistentZoomOut`,
                         ``iso=True, orthonormalize=False,``
                         ``latent_truncation="canonical",``
-                        ``dense_last=False, final_iterations=0``
+                        ``dense_last=False, final_iterations=0,``
+                        ``sample_maps="nearest"``
                         (Algorithm 1 as printed)
 ``"fn"``                :class:`czo.baselines.FunctionalMapNetwork`     ``k_init``,
                         (fixed ``k``, default 30)                       ``k_final``, ``step``,
@@ -134,9 +135,11 @@ METHODS: dict[str, MethodSpec] = {
             "latent_truncation": "canonical",
             "dense_last": False,
             "final_iterations": 0,
+            "sample_maps": "nearest",
         },
         description="Consistent ZoomOut-iso exactly as Algorithm 1 and Appendix D read "
-        "literally (no orthonormalisation, first 0.9 k columns of the full CCLB)",
+        "literally (no orthonormalisation, first 0.9 k columns of the full CCLB, "
+        "nearest-neighbour maps)",
     ),
     "fn": MethodSpec(
         FunctionalMapNetwork,

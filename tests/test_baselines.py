@@ -247,6 +247,8 @@ def test_make_method_names_and_parameters():
     assert not make_method("czo").orthonormalize and make_method("czo-iso").orthonormalize
     literal = make_method("czo-iso-literal")
     assert literal.iso and not literal.orthonormalize
+    # Eq. (5)'s nearest neighbours between the samples, as printed; soft maps by default.
+    assert literal.sample_maps == "nearest" and make_method("czo-iso").sample_maps == "sinkhorn"
     assert make_method("czo", **common).get_params()["k_final"] == 60
     assert make_method("icp", **common).k == 60
     assert make_method("icp", k=40, k_final=60).k == 40

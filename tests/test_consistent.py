@@ -514,6 +514,30 @@ def test_pairwise_czo_beats_zoomout_both_ways(collection):
     assert bij_czo < 0.8 * bijectivity_error(coll.meshes[0], z01, z10).mean()
 
 
+def test_sample_maps_soft_by_default_hard_on_request_both_recover(collection, refined, monkeypatch):
+    coll, shapes = collection
+    maps, _, results = refined
+    net = MapNetwork.from_shapes(shapes, maps)
+    calls = []
+    soft = consistent_module.sinkhorn_soft_maps
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return soft(*args, **kwargs)
+
+    monkeypatch.setattr(consistent_module, "sinkhorn_soft_maps", counted)
+    hard = ConsistentZoomOut(iso=True, sample_maps="nearest", **SCHEDULE).fit(shapes, net)
+    assert not calls  # the hard reading never builds soft maps
+    assert hard.params["sample_maps"] == "nearest"
+    assert results[True].params["sample_maps"] == "sinkhorn"
+    init = np.mean([mean_error(coll, *e, m) for e, m in maps.items()])
+    for res in (hard, results[True]):
+        assert np.mean([mean_error(coll, *e, res.p2p(*e)) for e in maps]) < init / 3
+    assert not np.array_equal(hard.p2p(0, 1), results[True].p2p(0, 1))
+    with pytest.raises(ValueError, match="sample_maps"):
+        ConsistentZoomOut(sample_maps="soft")
+
+
 def test_schedule_and_size_validation(collection):
     _, shapes = collection
     net = MapNetwork.from_shapes(shapes[:2], {(0, 1): np.zeros(shapes[0].n_vertices, int)})

@@ -14,7 +14,10 @@ One iteration at dimension ``k``, for a network of point-wise maps ``T_ij`` on e
 3. CCLB ``Y_i`` (:mod:`czo.sync.latent`), first ``floor(0.9 k)`` columns; CZO-iso by default
    then replaces each ``Y_i`` by its polar factor, the nearest ``Q_i`` with
    ``Q_i^T Q_i = I`` (see below);
-4. ``Psi_i = Phi_i^k Y_i`` and ``T_ij = NN(Psi_i, Psi_j)`` (Eq. 5) on the samples;
+4. ``Psi_i = Phi_i^k Y_i`` and ``T_ij = NN(Psi_i, Psi_j)`` (Eq. 5) on the samples; by
+   default (``sample_maps="sinkhorn"``) a soft map instead, each sample spread over its
+   nearest samples with Sinkhorn-balanced weights (:mod:`czo.maps.soft`), which step 0
+   encodes as ``Phi_i^+ P_ij Phi_j``;
 5. next ``k``.
 
 Orthonormalisation (``orthonormalize``, default on for CZO-iso only).  Theorem 5.1 makes
@@ -45,6 +48,7 @@ import numpy as np
 from czo.geometry.shape import Shape, mesh_patches
 from czo.maps.knn import Patches, mutual_nearest_neighbors, mutual_nearest_neighbors_pruned
 from czo.maps.network import MapNetwork, check_fit_inputs
+from czo.maps.soft import sinkhorn_soft_maps
 from czo.memory import keep_freed_memory
 from czo.parallel import Runner, blas_threads, pool_threads, run_tasks, runner_for
 from czo.sync.encode import (
@@ -76,6 +80,9 @@ SYMMETRIZE_BY = ("orthogonality", "identity")
 
 LATENT_TRUNCATIONS = ("select", "hybrid", "consistent", "canonical")
 """Readings of Appendix D's ``floor(0.9 k)`` latent functions (``ConsistentZoomOut``)."""
+
+SAMPLE_MAPS = ("sinkhorn", "nearest")
+"""Maps between the samples that an iteration encodes (``ConsistentZoomOut.sample_maps``)."""
 
 _SELECT_BETWEEN = ("hybrid", "consistent")
 """The truncations ``latent_truncation="select"`` runs side by side."""
@@ -200,6 +207,14 @@ class ConsistentZoomOut:
         (docs/benchmarks.md).  The dense solver of small networks (``n k <=
         dense_max``) takes the same precision: each of its early solves in float32 takes
         about half the time (docs/benchmarks.md, "Latent solver, session 22").
+    sample_maps : how the iterations on the samples map them, for the next encoding:
+        ``"sinkhorn"`` (default) soft maps, each sample spread over its nearest samples of
+        the other shape with Sinkhorn-balanced weights (:func:`czo.maps.soft.sinkhorn_soft_maps`);
+        ``"nearest"`` the hard nearest-neighbour maps of Eq. (5), as the paper prints
+        it.  The soft maps slide less in the low dimensions: FAUST_r from automatic maps
+        18.4 -> 17.6, with better bijectivity and 3-cycle error (docs/benchmarks.md, "Soft
+        maps between the samples").  The iterations on every vertex and the output maps
+        are hard maps either way.
     seed : seed of cycle sampling.
     executor : where the per-shape and per-edge work runs: a
         :class:`concurrent.futures.Executor` (default: a thread pool over the cores, BLAS at
@@ -240,6 +255,7 @@ class ConsistentZoomOut:
         latent_tol: float = DEFAULT_TOL,
         latent_tol_early: float | None = EARLY_TOL,
         latent_dtype: str = "auto",
+        sample_maps: str = "sinkhorn",
         seed: int = 0,
         executor: Executor | None = None,
         progress: Callable[[Iterable], Iterable] | None = None,
@@ -298,6 +314,12 @@ class ConsistentZoomOut:
                 f"latent_dtype must be 'auto', 'float32' or 'float64', got {latent_dtype!r}"
             )
         self.latent_dtype = latent_dtype
+        if sample_maps not in SAMPLE_MAPS:
+            raise ValueError(
+                f"sample_maps must be one of {', '.join(map(repr, SAMPLE_MAPS))}, "
+                f"got {sample_maps!r}"
+            )
+        self.sample_maps = sample_maps
         self.seed = seed
         self.executor = executor
         self.progress = progress
@@ -321,6 +343,7 @@ class ConsistentZoomOut:
             "latent_tol": self.latent_tol,
             "latent_tol_early": self.latent_tol_early,
             "latent_dtype": self.latent_dtype,
+            "sample_maps": self.sample_maps,
             "seed": self.seed,
         }
 
@@ -556,7 +579,8 @@ class ConsistentZoomOut:
             }
         else:
             emb = [run.submit(embed_samples, f, Y) for f, Y in zip(factors, r.Ys, strict=True)]
-            r.nn = {(i, j): run.submit(_pair_maps, emb[i], emb[j], np.float64) for i, j in pairs}
+            pair_maps = sinkhorn_soft_maps if self.sample_maps == "sinkhorn" else _pair_maps_samples
+            r.nn = {(i, j): run.submit(pair_maps, emb[i], emb[j]) for i, j in pairs}
         # Wait, so that the stage is timed; the maps stay where they were computed.
         run.wait(list(r.nn.values()))
         r.watch.lap("p2p")
@@ -675,20 +699,20 @@ def _sample_bijectivity(
     return float(there + back) / 2
 
 
-def _pair_maps(emb_a: np.ndarray, emb_b: np.ndarray, dtype: type) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (5) both ways between the embeddings of a pair from one score matrix
-    (:func:`mutual_nearest_neighbors`) with scores in ``dtype``: float32 on every vertex
-    (twice as fast; maps and metrics unchanged within 0.005e-3 on camel_gallop and TOSCA_r
-    horse), float64 on the samples (float32 there moved camel_gallop's bijectivity and
-    3-cycle error by 0.5e-3): docs/benchmarks.md."""
-    return mutual_nearest_neighbors(emb_a, emb_b, dtype=dtype)
+def _pair_maps_samples(emb_a: np.ndarray, emb_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (5) both ways between the samples of a pair (``sample_maps="nearest"``), from
+    one float64 score matrix (:func:`mutual_nearest_neighbors`; float32 there moved
+    camel_gallop's bijectivity and 3-cycle error by 0.5e-3: docs/benchmarks.md)."""
+    return mutual_nearest_neighbors(emb_a, emb_b, dtype=np.float64)
 
 
 def _pair_maps_dense(
     emb_a: np.ndarray, emb_b: np.ndarray, patches_a: Patches | None, patches_b: Patches | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_pair_maps` on every vertex in float32, pruned where both shapes have surface
-    patches (:func:`mesh_patches`, :func:`mutual_nearest_neighbors_pruned`)."""
+    """Eq. (5) both ways on every vertex in float32 (twice as fast as float64; maps and
+    metrics unchanged within 0.005e-3 on camel_gallop and TOSCA_r horse:
+    docs/benchmarks.md), pruned where both shapes have surface patches
+    (:func:`mesh_patches`, :func:`mutual_nearest_neighbors_pruned`)."""
     return mutual_nearest_neighbors_pruned(emb_a, emb_b, patches_a, patches_b)
 
 
@@ -703,12 +727,13 @@ def _encode_given(
 def _encode_from_pair(
     source: np.ndarray | SampledBasis,
     target: SampledBasis | SampleFactor,
-    pair_maps: tuple[np.ndarray, np.ndarray],
+    pair_maps: tuple,
     side: int,
     k: int,
 ) -> np.ndarray:
     """Eq. (1) with the images given by the maps of the pair ``(a, b)``, ``a < b``
-    (:func:`mutual_nearest_neighbors`; ``side`` 0 for ``a -> b``, 1 for ``b -> a``):
+    (:func:`mutual_nearest_neighbors`, or soft maps between the samples,
+    :func:`sinkhorn_soft_maps`; ``side`` 0 for ``a -> b``, 1 for ``b -> a``):
     between all vertices (:func:`encode_edge`, ``source`` and ``target`` a
     :class:`SampledBasis`, the source's :func:`basis_pinv_mass` formed here) or between
     the samples (:func:`encode_on_samples`, ``source`` the ``(k, n_samples)``

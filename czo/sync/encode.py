@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse as sp
 
 from czo.errors import MeshError
 from czo.geometry.shape import Shape
@@ -186,7 +187,7 @@ def encode_edge(pinv_i: np.ndarray, target: SampledBasis, images: np.ndarray, k:
 
 
 def encode_on_samples(
-    pinv_i: np.ndarray, target: SampleFactor, images: np.ndarray, k: int
+    pinv_i: np.ndarray, target: SampleFactor, images: np.ndarray | sp.spmatrix, k: int
 ) -> np.ndarray:
     """Eq. (1) from a map between samples: ``C_ji = Phi_i^+ Pi_ij Phi_j``, ``(k, k)``.
 
@@ -195,8 +196,17 @@ def encode_on_samples(
     pinv_i : ``(k, n_samples_i)`` from :func:`factor_pinv` of the source ``S_i``.
     target : the :class:`SampleFactor` of the target ``S_j``.
     images : ``(n_samples_i,)`` int, the SAMPLE of ``S_j`` (an index into its samples) each
-        sample of ``S_i`` maps to.
+        sample of ``S_i`` maps to; or a soft map, a sparse ``(n_samples_i, n_samples_j)``
+        matrix whose rows sum to one (:func:`czo.maps.soft.sinkhorn_soft_maps`), whose
+        images are the weighted means of the rows of ``Phi_j``.
     """
+    if sp.issparse(images):
+        if images.shape != (pinv_i.shape[1], target.rows.shape[0]):
+            raise ValueError(
+                f"encode_on_samples: a soft map of shape {images.shape} for "
+                f"{pinv_i.shape[1]} source and {target.rows.shape[0]} target samples"
+            )
+        return pinv_i @ (images @ target.rows[:, :k])
     return fmap_from_p2p(images, target.rows[:, :k], pinv_i)
 
 
