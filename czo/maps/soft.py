@@ -12,9 +12,11 @@ truth's (docs/benchmarks.md, "Soft maps between the samples").
 ``eps`` is ``eps_scale`` times the median squared distance of a sample of ``S_a`` to its
 nearest neighbour, so the weights do not depend on the embeddings' scale.  The kernel keeps
 the pairs within ``CUTOFF eps`` of their row's or their column's nearest (weights below
-``exp(-CUTOFF)`` of the best): a few per sample.
-Where that median is zero (identical embeddings, a shape and its permuted copy) the maps
-are the hard nearest-neighbour maps.
+``exp(-CUTOFF)`` of the best): a few per sample.  Both maps come from one balanced plan:
+``P_ab`` is its rows, ``P_ba`` its columns, so a sample of ``S_b`` spreads over the samples
+of ``S_a`` that map to it (one that none maps to takes its nearest).  A narrow kernel
+gives Eq. (5)'s map from ``S_a``; where the median is zero (identical embeddings, a shape
+and its permuted copy) both maps are the hard nearest-neighbour maps.
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ import scipy.sparse as sp
 
 __all__ = ["sinkhorn_soft_maps", "DEFAULT_EPS_SCALE", "DEFAULT_SCALINGS", "CUTOFF"]
 
-# Measured on FAUST_r and TOSCA_r (docs/benchmarks.md): 0.1-0.5 gave the same maps within
-# noise; 3 and above blur the images until the functional maps shrink.
+# Measured by pairwise ZoomOut from the truth on FAUST_r (docs/benchmarks.md): 0.1-0.5
+# within 0.05e-3 of each other; 3 and above blur the images until the maps collapse.
 DEFAULT_EPS_SCALE = 0.2
 DEFAULT_SCALINGS = 10
 # Pairs kept: within CUTOFF eps of their row's or column's best (3-8 per sample on
@@ -58,7 +60,7 @@ def sinkhorn_soft_maps(
         Soft map ``S_a -> S_b``: row ``x`` holds the weights of the samples of ``S_b`` that
         ``x`` maps to, summing to one.
     P_ba : (n_b, n_a) csr_matrix
-        Soft map ``S_b -> S_a`` from the same balanced kernel, rows summing to one.
+        Soft map ``S_b -> S_a``, the same plan's columns, rows summing to one.
 
     Raises
     ------
