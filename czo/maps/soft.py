@@ -97,7 +97,10 @@ def sinkhorn_soft_maps(
     eps = float(eps_scale) * float(np.median(np.maximum(best, 0.0)))
     if eps <= 0.0 or not np.isfinite(eps):
         # Coinciding embeddings: the hard maps (each row's and column's nearest).
-        return _one_hot(d2.argmin(axis=1), n_b), _one_hot(d2.argmin(axis=0), n_a)
+        return (
+            _one_hot(np.arange(n_a), d2.argmin(axis=1), (n_a, n_b)),
+            _one_hot(np.arange(n_b), d2.argmin(axis=0), (n_b, n_a)),
+        )
     reach = CUTOFF * eps
     # The pairs within reach of their row's or their column's nearest, row after row.
     keep = d2 <= np.maximum.outer(
@@ -129,23 +132,17 @@ def _rows_normalized(
     (``d2``'s minimum along ``axis`` 1 for the rows of ``d2``, 0 for its columns)."""
     out = kernel.copy()
     out.data = out.data * col_scale[out.indices]
-    sums = np.add.reduceat(out.data, out.indptr[:-1]) if out.data.size else np.zeros(0)
-    counts = np.diff(out.indptr)
-    row_sums = np.zeros(out.shape[0])
-    row_sums[counts > 0] = sums[counts > 0]
-    empty = ~(row_sums > 0)
-    out.data /= np.repeat(np.where(empty, 1.0, row_sums), counts)
+    sums = np.asarray(out.sum(axis=1)).ravel()
+    empty = ~(sums > 0)
+    out.data /= np.repeat(np.where(empty, 1.0, sums), np.diff(out.indptr))
     if empty.any():
+        # The weights of such a row are all zero: adding its one-hot row is enough.
         rows = np.flatnonzero(empty)
         near = d2[rows].argmin(axis=1) if axis == 1 else d2[:, rows].argmin(axis=0)
-        out = out.multiply((~empty)[:, None]).tocsr() + _one_hot_rows(rows, near, out.shape)
-    return out.tocsr()
+        out = (out + _one_hot(rows, near, out.shape)).tocsr()
+    return out
 
 
-def _one_hot_rows(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> sp.csr_matrix:
+def _one_hot(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> sp.csr_matrix:
+    """Ones at ``(rows[t], cols[t])``: hard images as a sparse map."""
     return sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=shape)
-
-
-def _one_hot(images: np.ndarray, n_cols: int) -> sp.csr_matrix:
-    n = images.size
-    return sp.csr_matrix((np.ones(n), (np.arange(n), images)), shape=(n, n_cols))
