@@ -234,7 +234,12 @@ def test_init_network_matches_its_parts(coll, bases):
     for i, j in edges:
         expected = _p2p_from_features(feats[i], feats[j], 1)
         np.testing.assert_array_equal(single.maps[(i, j)], expected)
-    assert single.chosen_counts() == {"fmap": len(edges), "transpose": 0, "rigid": 0}
+    assert single.chosen_counts() == {
+        "fmap": len(edges),
+        "transpose": 0,
+        "extremities": 0,
+        "rigid": 0,
+    }
     assert not single.overruled
     landmarks = five_landmarks(coll)
     by_landmarks = init_network(coll.meshes, bases, [(1, 2)], "landmarks", landmarks)
@@ -264,7 +269,7 @@ def test_landmarks_on_some_shapes_fix_their_edges_and_leave_the_rest_automatic(c
         np.testing.assert_array_equal(auto.maps[(i, j)], expected)
         assert auto.costs[(i, j)].shape == (1,) and np.isfinite(auto.costs[(i, j)]).all()
     for e in [e for e in edges if 2 in e]:
-        assert auto.names[e] == ("fmap", "transpose")
+        assert auto.names[e][:2] == ("fmap", "transpose")
         for got, ref in zip(auto.candidates[e], plain.candidates[e], strict=True):
             np.testing.assert_array_equal(got, ref)
         np.testing.assert_array_equal(auto.costs[e], plain.costs[e])

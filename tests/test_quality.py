@@ -14,7 +14,6 @@ from czo.errors import ResultError
 from czo.evaluation.quality import (
     FLAG_SCORE,
     QualityReport,
-    _edge_graph,
     input_map_quality,
     map_disagreement,
     map_quality,
@@ -24,7 +23,7 @@ from czo.evaluation.quality import (
     score_from_measures,
     validate_quality,
 )
-from czo.geometry.mesh import Mesh
+from czo.geometry.mesh import Mesh, edge_graph
 from czo.geometry.shape import prepare_shapes
 from czo.geometry.spectral import compute_basis
 from czo.io.mapfiles import write_p2p
@@ -153,15 +152,15 @@ def pair():
 def _covering_radius(probe, mesh) -> float:
     """Largest distance along edges from a vertex to its nearest distortion sample."""
     apex = probe.points[probe.samples]
-    return float(dijkstra(_edge_graph(mesh), indices=apex, min_only=True).max())
+    return float(dijkstra(edge_graph(mesh), indices=apex, min_only=True).max())
 
 
 def _dense_distortion(mesh_i, mesh_j, samples_i, p2p) -> float:
     """Mean |d_i(a, b) - d_j(T a, T b)| over distinct samples, with exact edge-graph
     distances on S_j (no snapping)."""
-    d_i = dijkstra(_edge_graph(mesh_i), indices=samples_i)[:, samples_i]
+    d_i = dijkstra(edge_graph(mesh_i), indices=samples_i)[:, samples_i]
     img = p2p[samples_i]
-    d_j = dijkstra(_edge_graph(mesh_j), indices=img)[:, img]
+    d_j = dijkstra(edge_graph(mesh_j), indices=img)[:, img]
     s = len(samples_i)
     return float(np.abs(d_i - d_j).sum() / (s * (s - 1)))
 
@@ -317,7 +316,7 @@ def test_map_disagreement_is_the_distance_between_the_images(pair):
     assert map_disagreement(probes[1], true, true) == 0.0
     # Against exact edge-graph distances between the true and the mirrored images: each
     # image is snapped to its nearest sample, at most the covering radius r away.
-    d = dijkstra(_edge_graph(mesh), indices=true)
+    d = dijkstra(edge_graph(mesh), indices=true)
     exact = d[np.arange(len(true)), mirror].mean()
     r = _covering_radius(probes[1], mesh)
     assert exact > 4 * r  # the mirror moves points far: the test can tell the two apart

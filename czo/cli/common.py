@@ -68,7 +68,8 @@ def add_hypotheses_option(parser: argparse.ArgumentParser) -> None:
         default=",".join(DEFAULT_HYPOTHESES),
         metavar="H,H",
         help="automatic maps: candidates per edge the network chooses from, among "
-        "fmap,transpose,rigid (default fmap,transpose; 'fmap': one map per edge, no choice)",
+        "fmap,transpose,extremities,rigid (default fmap,transpose,extremities; 'fmap': one "
+        "map per edge, no choice)",
     )
 
 

@@ -222,6 +222,7 @@ def _sync(
     if auto is not None:
         info["auto_hypotheses"] = auto.chosen_counts()
         info["auto_overruled"] = len(auto.overruled)
+        info["auto_extremities_labelled"] = len(auto.extremities)
         info["trusted_edges"] = len(network.trusted)
     meta = ResultMeta.from_meshes(
         meshes, paths, network.edges, method=method, info=info, quality=quality_out
@@ -287,7 +288,8 @@ def _sync(
         counts = ", ".join(f"{k} {v}" for k, v in auto.chosen_counts().items())
         print(
             f"automatic maps: hypotheses chosen {counts}; the network overruled "
-            f"{len(auto.overruled)} edges' own best"
+            f"{len(auto.overruled)} edges' own best; extremities labelled on "
+            f"{len(auto.extremities)} of {len(meshes)} shapes"
         )
     print(
         "errors: Euclidean distance on unit-area shapes, at up to "

@@ -56,11 +56,10 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from czo.geometry.descriptors import outward_sign, wks
-from czo.geometry.mesh import Mesh
+from czo.geometry.mesh import Mesh, edge_graph
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis
 from czo.maps.result import MapResult
@@ -145,14 +144,6 @@ def _vertex_normals(mesh: Mesh) -> np.ndarray:
     return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
 
 
-def _edge_graph(mesh: Mesh) -> sp.csr_matrix:
-    v, f = mesh.vertices, mesh.faces
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    w = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
-    g = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(v), len(v))).tocsr()
-    return g.maximum(g.T)
-
-
 def quality_probe(
     mesh: Mesh,
     basis: Basis,
@@ -183,7 +174,7 @@ def quality_probe(
     QualityProbe
     """
     v = mesh.vertices
-    graph = _edge_graph(mesh)
+    graph = edge_graph(mesh)
     if radius is None:
         radius = max(0.04, 3.0 * float(graph.data.mean()))
     normals = outward_sign(mesh) * _vertex_normals(mesh)

@@ -29,7 +29,7 @@ import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from czo.errors import MeshError
@@ -285,6 +285,16 @@ def normalize_area(mesh: Mesh, target_area: float = 1.0) -> Mesh:
         raise MeshError(f"{mesh.name or 'mesh'}: total area is zero")
     s = float(np.sqrt(target_area / area))
     return replace(mesh, vertices=mesh.vertices * s, scale=mesh.scale * s)
+
+
+def edge_graph(mesh: Mesh) -> csr_matrix:
+    """Symmetric ``(n_vertices, n_vertices)`` matrix of the mesh's edge lengths (its
+    edge graph, for :func:`scipy.sparse.csgraph.dijkstra`)."""
+    v, f = mesh.vertices, mesh.faces
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    w = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+    g = coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(v), len(v))).tocsr()
+    return g.maximum(g.T)
 
 
 def vertex_components(mesh: Mesh) -> np.ndarray:

@@ -13,6 +13,15 @@ swapped left/right): WKS cannot tell left from right and the orientation term of
   ``S_i`` to ``S_j`` (solved anyway when the reverse edge is in the network, so this costs one
   nearest-neighbour search).  For near-isometries ``C_ji ~ C_ij^T``, but the two solves go
   wrong on different pairs;
+* ``"extremities"`` -- the descriptor problem with landmarks added at the extremities both
+  shapes have (:mod:`czo.initial_maps.extremities`: tips of the limbs, head and tail, found
+  and labelled without any given landmark).  Right where descriptors alone fail between
+  bodies far from isometric (SHREC'07 human), at the cost of one more solve per edge and the
+  labelling (a few solves per shape).  Built only when the other hypotheses look wrong on
+  most edges (best own cost above :data:`EXTREMITY_COST` on a share :data:`EXTREMITY_GATE`
+  of them): where they are mostly right, a shape whose labels are wrong gets maps that are
+  consistent with each other around every cycle, and the network keeps them (TOSCA_r:
+  victoria 21.6 -> 51.9 with the hypothesis on every class);
 * ``"rigid"`` (not by default) -- rigid ICP (:func:`czo.initial_maps.rigid.rigid_icp`) of
   farthest-point samples of ``S_i`` onto ``S_j`` from the centred pose, then the nearest
   vertex of ``S_j`` for every vertex: right when the shapes share their orientation in space
@@ -43,7 +52,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -55,6 +64,19 @@ from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.shape import mesh_patches
 from czo.geometry.spectral import Basis
 from czo.initial_maps.consensus import choose_hypotheses
+from czo.initial_maps.extremities import (
+    MIN_COMMON,
+    N_REFERENCES,
+    assignments,
+    central_shapes,
+    common_roles,
+    find_extremities,
+    labelling_costs,
+    landmark_coefs,
+    near_ties,
+    roles_from,
+    with_landmarks,
+)
 from czo.initial_maps.features import ShapeFeatures
 from czo.initial_maps.fmap_solve import fmap_from_features
 from czo.initial_maps.rigid import fit_similarity, rigid_icp
@@ -65,16 +87,24 @@ from czo.parallel import Runner, runner_for
 __all__ = [
     "HYPOTHESES",
     "DEFAULT_HYPOTHESES",
+    "EXTREMITY_COST",
+    "EXTREMITY_GATE",
     "AutomaticMaps",
     "automatic_network",
     "choose_on_network",
     "check_hypotheses",
 ]
 
-HYPOTHESES = ("fmap", "transpose", "rigid")
-DEFAULT_HYPOTHESES = ("fmap", "transpose")
+HYPOTHESES = ("fmap", "transpose", "extremities", "rigid")
+DEFAULT_HYPOTHESES = ("fmap", "transpose", "extremities")
 _N_RIGID_SAMPLES = 300  # ICP points per source shape
 _N_CYCLE_SAMPLES = 200  # points per shape at which the network measures cycles
+# The "extremities" hypothesis is built only where the descriptor maps look wrong on most
+# edges (own cost above EXTREMITY_COST on a share EXTREMITY_GATE of them): elsewhere its
+# wrong labels cost more than they fix (docs/benchmarks.md, "Extremities as automatic
+# landmarks").
+EXTREMITY_COST = 0.1
+EXTREMITY_GATE = 0.5
 
 Edge = tuple[int, int]
 
@@ -90,6 +120,10 @@ class AutomaticMaps:
     names : ``(i, j)`` -> names of its hypotheses (a subset of :data:`HYPOTHESES`, in order).
     costs : ``(i, j)`` -> ``(m,)`` own cost (estimated error) of each hypothesis.
     choice : ``(i, j)`` -> index of the chosen hypothesis.
+    extremities : shape -> ``(vertices, roles)``, its extremities ``(p,)`` and their labels
+        ``(p,)`` (-1: unlabelled), for the shapes the ``"extremities"`` hypothesis labelled
+        (:mod:`czo.initial_maps.extremities`); the same role is the same body part on
+        every shape, if the labels are right.
     """
 
     maps: dict[Edge, np.ndarray]
@@ -97,6 +131,7 @@ class AutomaticMaps:
     names: dict[Edge, tuple[str, ...]]
     costs: dict[Edge, np.ndarray]
     choice: dict[Edge, int]
+    extremities: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
     @property
     def fixed(self) -> list[Edge]:
@@ -193,6 +228,31 @@ def _candidates(
     return tuple(names), maps, costs
 
 
+def _extremity_candidate(
+    feat_i: ShapeFeatures,
+    feat_j: ShapeFeatures,
+    probe_i: QualityProbe,
+    probe_j: QualityProbe,
+    patches_i: Patches | None,
+    patches_j: Patches | None,
+    coefs_i: np.ndarray,
+    roles_i: np.ndarray,
+    coefs_j: np.ndarray,
+    roles_j: np.ndarray,
+    weights: dict,
+) -> tuple[np.ndarray, float] | None:
+    """The ``"extremities"`` hypothesis ``p2p_ij`` of edge ``(i, j)`` and its own cost, or
+    ``None`` when the two shapes share fewer than ``MIN_COMMON`` labelled extremities."""
+    a, b = common_roles(roles_i, roles_j)
+    if a.size < MIN_COMMON:
+        return None
+    f_i = with_landmarks(feat_i, coefs_i, a)
+    f_j = with_landmarks(feat_j, coefs_j, b)
+    search = {"n_jobs": 1, "dtype": np.float32, "patches_i": patches_j, "patches_j": patches_i}
+    p2p = p2p_from_fmap(_solve(f_j, f_i, weights), f_j.basis.evecs, f_i.basis.evecs, **search)
+    return p2p, float(orientation_score(*map_quality(probe_i, probe_j, p2p)[:2]))
+
+
 def _fixed_cost(probe_i: QualityProbe, probe_j: QualityProbe, p2p_ij: np.ndarray) -> np.ndarray:
     """``(1,)`` own cost of a fixed map, measured as the hypotheses' costs are."""
     return orientation_score(*map_quality(probe_i, probe_j, p2p_ij)[:2]).reshape(1)
@@ -200,6 +260,76 @@ def _fixed_cost(probe_i: QualityProbe, probe_j: QualityProbe, p2p_ij: np.ndarray
 
 def _probe(mesh: Mesh, basis: Basis, seed: int) -> QualityProbe:
     return quality_probe(mesh, basis, seed=seed, distances=False)
+
+
+def _descriptors_fail(costs: Sequence[np.ndarray], share: float) -> bool:
+    """Whether the best own cost of at least ``share`` of the edges is above
+    :data:`EXTREMITY_COST` (always for ``share <= 0``)."""
+    if share <= 0:
+        return True
+    if not costs:
+        return False
+    best = np.array([np.min(c) for c in costs])
+    return bool(np.mean(best > EXTREMITY_COST) >= share)
+
+
+def _extremity_marks(
+    run: Runner,
+    parts: Mapping[int, Any],
+    bases: Mapping[int, Any],
+    features: Mapping[int, Any],
+    probes: Mapping[int, Any],
+    used: Sequence[int],
+    weights: dict,
+) -> dict[int, tuple[Any, np.ndarray, np.ndarray]]:
+    """Shape -> (handle of its extremity landmark coefficients, roles, extremity vertices)
+    for the shapes whose extremities could be labelled (:mod:`czo.initial_maps.extremities`);
+    empty when the collection has no reference shape.  The shapes with every role are
+    labelled against the reference, then those missing some against the
+    :data:`~czo.initial_maps.extremities.N_REFERENCES` most central labelled shapes."""
+    found = dict(
+        zip(used, run.gather([run.submit(find_extremities, parts[s]) for s in used]), strict=True)
+    )
+    central = central_shapes(found)
+    if not central:
+        return {}
+    ref = central[0]
+    count = found[ref].count
+    coefs = {s: run.submit(landmark_coefs, bases[s], features[s], found[s].vertices) for s in used}
+    ties = {
+        s: near_ties(assignments(found[s], found[ref]), found[s].count >= count)
+        for s in used
+        if s != ref
+    }
+    ties = {s: t for s, t in ties.items() if t and t[0][0].size >= MIN_COMMON}
+    roles = {ref: np.arange(count, dtype=np.int64)}
+
+    def label(shapes: list[int], refs: list[int]) -> None:
+        # Each candidate's roles b, as extremities of each reference r, summed over refs.
+        tasks = {
+            (s, r): run.submit(
+                labelling_costs,
+                features[s],
+                features[r],
+                coefs[s],
+                coefs[r],
+                probes[s],
+                probes[r],
+                [(a, np.argsort(roles[r])[b]) for a, b in ties[s]],
+                weights,
+            )
+            for s in shapes
+            for r in refs
+        }
+        done = dict(zip(tasks, run.gather(list(tasks.values())), strict=True))
+        for s in shapes:
+            a, b = ties[s][int(np.argmin(sum(done[(s, r)] for r in refs)))]
+            roles[s] = roles_from(found[s].count, a, b)
+
+    label([s for s in ties if found[s].count >= count], [ref])
+    refs = [s for s in central if s in roles][:N_REFERENCES]
+    label([s for s in ties if found[s].count < count], refs)
+    return {s: (coefs[s], r, found[s].vertices) for s, r in roles.items()}
 
 
 def choose_on_network(
@@ -214,6 +344,7 @@ def choose_on_network(
     network_weight: float = 1.0,
     seed: int = 0,
     fixed: Mapping[Edge, Any] | None = None,
+    extremity_gate: float = EXTREMITY_GATE,
     **weights: float,
 ) -> AutomaticMaps:
     """:func:`automatic_network` on data already placed by a :class:`czo.parallel.Runner`.
@@ -224,7 +355,8 @@ def choose_on_network(
     meshes : the ``n`` shapes, here (their vertices measure the cycles).
     parts, bases, features : shape index -> the runner's handle of its mesh, eigenbasis and
         :func:`czo.initial_maps.features.shape_features`, for every shape in an edge.
-    edges, hypotheses, network_weight, seed, weights : as in :func:`automatic_network`.
+    edges, hypotheses, network_weight, seed, extremity_gate, weights : as in
+        :func:`automatic_network`.
     fixed : edge -> its map ``p2p_ij`` ``(n_i,)`` (or the runner's handle of one), for edges
         of ``edges`` whose map is known (from landmarks): no descriptor problem is solved
         there, the map is the edge's only candidate (named ``"landmarks"``), and it takes part
@@ -266,6 +398,29 @@ def choose_on_network(
         for i, j in free
     ]
     built = dict(zip(free, run.gather(tasks), strict=True))
+    marks = {}
+    if "extremities" in hyp and _descriptors_fail([built[e][2] for e in free], extremity_gate):
+        marks = _extremity_marks(run, parts, bases, features, probes, used, weights)
+    extra = {
+        (i, j): run.submit(
+            _extremity_candidate,
+            features[i],
+            features[j],
+            probes[i],
+            probes[j],
+            patches[i],
+            patches[j],
+            *marks[i][:2],
+            *marks[j][:2],
+            weights,
+        )
+        for i, j in free
+        if i in marks and j in marks
+    }
+    for e, got in zip(extra, run.gather(list(extra.values())), strict=True):
+        if got is not None:
+            names, maps, own = built[e]
+            built[e] = (names + ("extremities",), maps + [got[0]], np.append(own, got[1]))
     given = run.gather(list(fixed.values()))
     fixed_costs = run.gather(
         [run.submit(_fixed_cost, probes[i], probes[j], p) for (i, j), p in fixed.items()]
@@ -286,6 +441,7 @@ def choose_on_network(
         names={e: b[0] for e, b in built.items()},
         costs=costs,
         choice=choice,
+        extremities={s: (m[2], m[1]) for s, m in marks.items()},
     )
 
 
@@ -299,6 +455,7 @@ def automatic_network(
     network_weight: float = 1.0,
     executor: Executor | None = None,
     seed: int = 0,
+    extremity_gate: float = EXTREMITY_GATE,
     **weights: float,
 ) -> AutomaticMaps:
     """Hypotheses on every directed edge, their costs, and the network's choice.
@@ -317,6 +474,9 @@ def automatic_network(
     executor : where the per-shape and per-edge tasks run (:func:`czo.parallel.runner_for`:
         an executor, a Dask client, default a thread pool over the cores).
     seed : seed of the samples and of the cycle sample.
+    extremity_gate : with ``"extremities"`` in ``hypotheses``, build that hypothesis only
+        when the best own cost of the other hypotheses is above :data:`EXTREMITY_COST` on at
+        least this share of the edges (0: always; 1: only when on all).
     **weights : ``w_lap``, ``w_orient``, ``w_comm`` of the functional map problem.
 
     Returns
@@ -338,5 +498,6 @@ def automatic_network(
             hypotheses=hypotheses,
             network_weight=network_weight,
             seed=seed,
+            extremity_gate=extremity_gate,
             **weights,
         )
