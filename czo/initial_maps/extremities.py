@@ -47,9 +47,13 @@ from czo.geometry.descriptors import landmark_descriptors
 from czo.geometry.mesh import Mesh, edge_graph, vertex_components
 from czo.geometry.sampling import farthest_point_sampling
 from czo.geometry.spectral import Basis
-from czo.initial_maps.features import ShapeFeatures, _unit_mass_norm
+from czo.initial_maps.features import (
+    DEFAULT_N_LANDMARK_SCALES,
+    ShapeFeatures,
+    descriptor_coefs,
+)
 from czo.initial_maps.fmap_solve import fmap_from_features
-from czo.maps.convert import p2p_from_fmap, pinv_mass
+from czo.maps.convert import p2p_from_fmap
 
 __all__ = [
     "MIN_COMMON",
@@ -68,7 +72,6 @@ __all__ = [
 
 MIN_COMMON = 3  # labelled extremities two shapes must share for a landmark map
 N_REFERENCES = 4  # labelled shapes that label a shape with missing extremities
-_N_LANDMARK_SCALES = 20  # wave kernel maps per landmark, as shape_features' default
 # Near-tied assignments scored by their maps: more when some extremities are missing, whose
 # few distances tell less (SHREC'07 human 18, three of five: the right one ranks 18th).
 _MAX_CANDIDATES = (8, 24)
@@ -218,15 +221,17 @@ def landmark_coefs(basis: Basis, features: ShapeFeatures, vertices: np.ndarray) 
     """``(k, p * 20)`` coefficients of the wave kernel maps at ``vertices`` on ``features``'
     basis, landmark-major, normalised as :func:`czo.initial_maps.features.shape_features`
     normalises its landmark descriptors (so :func:`with_landmarks` gives its features)."""
-    desc = landmark_descriptors(basis, vertices, n_scales=_N_LANDMARK_SCALES)
-    small = features.basis
-    return pinv_mass(small.evecs, small.mass) @ _unit_mass_norm(desc, basis.mass)
+    desc = landmark_descriptors(basis, vertices, n_scales=DEFAULT_N_LANDMARK_SCALES)
+    return descriptor_coefs(desc, basis, features.basis)
 
 
 def with_landmarks(features: ShapeFeatures, coefs: np.ndarray, order: np.ndarray) -> ShapeFeatures:
     """``features`` with the landmark coefficients of extremities ``order`` (indices into
     :func:`landmark_coefs`' landmarks) appended, in that order."""
-    cols = (np.asarray(order)[:, None] * _N_LANDMARK_SCALES + np.arange(_N_LANDMARK_SCALES)).ravel()
+    cols = (
+        np.asarray(order)[:, None] * DEFAULT_N_LANDMARK_SCALES
+        + np.arange(DEFAULT_N_LANDMARK_SCALES)
+    ).ravel()
     return ShapeFeatures(
         features.basis,
         np.hstack([features.coefs, coefs[:, cols]]),
@@ -261,13 +266,12 @@ def labelling_costs(
     """``(m,)`` two-measure cost of the landmark map ``S -> S_ref`` of each candidate
     assignment ``(a, b)`` (:func:`near_ties`): extremity ``a[t]`` of ``S`` as ``b[t]`` of
     the reference."""
+    rows = features.basis.evecs[probe.points]  # only the probe points' images are measured
     out = np.empty(len(candidates))
     for t, (a, b) in enumerate(candidates):
         f_s = with_landmarks(features, coefs, a)
         f_r = with_landmarks(ref_features, ref_coefs, b)
         fmap = fmap_from_features(f_r, f_s, **weights)  # C: functions of S_ref to S
-        # Only the probe points' images are measured.
-        rows = f_s.basis.evecs[probe.points]
         images = p2p_from_fmap(fmap, f_r.basis.evecs, rows, n_jobs=1, dtype=np.float32)
         out[t] = float(orientation_score(*map_quality_at(probe, ref_probe, images)[:2]))
     return out

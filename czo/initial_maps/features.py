@@ -42,6 +42,9 @@ DEFAULT_W_COMM = 1e-1
 DEFAULT_OP_STEP = 10  # one orientation / multiplication operator per this many WKS bands
 
 
+DEFAULT_N_LANDMARK_SCALES = 20  # wave kernel maps per landmark
+
+
 @dataclass(frozen=True, eq=False)
 class ShapeFeatures:
     """Per-shape data of the descriptor-based functional map problem.
@@ -75,6 +78,13 @@ def _unit_mass_norm(desc: np.ndarray, mass: np.ndarray) -> np.ndarray:
     return desc / np.maximum(norm, 1e-300)
 
 
+def descriptor_coefs(desc: np.ndarray, basis: Basis, small: Basis) -> np.ndarray:
+    """``(k, d)`` coefficients ``Phi^+`` on ``small`` (``basis`` truncated to ``k``) of the
+    descriptors ``desc`` ``(n_vertices, d)``, each first scaled to unit ``M``-norm: the
+    descriptor term of the functional map problem (:mod:`czo.initial_maps.fmap_solve`)."""
+    return pinv_mass(small.evecs, small.mass) @ _unit_mass_norm(desc, basis.mass)
+
+
 def _unit_frobenius(ops: np.ndarray) -> np.ndarray:
     norm = np.linalg.norm(ops.reshape(ops.shape[0], -1), axis=1)
     return ops / np.maximum(norm, 1e-300)[:, None, None]
@@ -87,7 +97,7 @@ def shape_features(
     k: int = DEFAULT_K,
     n_descriptors: int = DEFAULT_N_DESCRIPTORS,
     landmarks: np.ndarray | None = None,
-    n_landmark_scales: int = 20,
+    n_landmark_scales: int = DEFAULT_N_LANDMARK_SCALES,
     op_step: int | None = DEFAULT_OP_STEP,
 ) -> ShapeFeatures:
     """WKS (and optional landmark) descriptors of one shape, projected on its basis.
@@ -126,5 +136,4 @@ def shape_features(
     if landmarks is not None:
         desc = np.hstack([desc, landmark_descriptors(basis, landmarks, n_scales=n_landmark_scales)])
     small = basis.truncate(k)
-    coefs = pinv_mass(small.evecs, small.mass) @ _unit_mass_norm(desc, basis.mass)
-    return ShapeFeatures(small, coefs, orient, mult)
+    return ShapeFeatures(small, descriptor_coefs(desc, basis, small), orient, mult)

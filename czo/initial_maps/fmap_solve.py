@@ -37,9 +37,8 @@ from czo.initial_maps.features import (
     DEFAULT_W_ORIENT,
     ShapeFeatures,
     _unit_frobenius,
-    _unit_mass_norm,
+    descriptor_coefs,
 )
-from czo.maps.convert import pinv_mass
 
 # PCG stops at this relative residual.  The initial maps are nearest neighbours of the
 # functional map's embedding: on 40 FAUST_r edges 1e-7 changed 267 of 200005 images (the
@@ -314,8 +313,7 @@ def fmap_from_descriptors(
         if basis.k < k:
             raise ValueError(f"basis_{side} has {basis.k} eigenpairs, k={k} asked")
         small = basis.truncate(k)
-        desc = _unit_mass_norm(desc, basis.mass)
-        coefs = pinv_mass(small.evecs, small.mass) @ desc
+        coefs = descriptor_coefs(desc, basis, small)
         if ops is not None:
             ops = np.asarray(ops, dtype=np.float64)
             if ops.ndim != 3 or ops.shape[1:] != (k, k):

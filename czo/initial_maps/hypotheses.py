@@ -194,6 +194,27 @@ def _solve(feat_j: ShapeFeatures, feat_i: ShapeFeatures, weights: dict) -> np.nd
     return fmap_from_features(feat_j, feat_i, **weights)
 
 
+def _p2p(
+    fmap_ji: np.ndarray,
+    feat_i: ShapeFeatures,
+    feat_j: ShapeFeatures,
+    patches_i: Patches | None,
+    patches_j: Patches | None,
+) -> np.ndarray:
+    """``p2p_ij`` ``(n_i,)`` of a hypothesis ``C_ji`` by Eq. (2): float32 searches (twice as
+    fast, and the initial maps only start the refinement: FAUST_r auto init,
+    docs/benchmarks.md), pruned by the surface patches of ``S_j``."""
+    return p2p_from_fmap(
+        fmap_ji,
+        feat_j.basis.evecs,
+        feat_i.basis.evecs,
+        n_jobs=1,
+        dtype=np.float32,
+        patches_i=patches_j,
+        patches_j=patches_i,
+    )
+
+
 def _candidates(
     mesh_i: Mesh,
     mesh_j: Mesh,
@@ -212,14 +233,10 @@ def _candidates(
 
     ``fmap_ji`` is ``C_ji`` (the solve of this edge), ``fmap_ij`` the solve of the reverse
     edge (``None`` when it is not in the network)."""
-    evecs_i, evecs_j = feat_i.basis.evecs, feat_j.basis.evecs
-    # float32 searches: twice as fast, and the initial maps only start the refinement
-    # (FAUST_r auto init: docs/benchmarks.md); pruned by the surface patches of S_j.
-    search = {"n_jobs": 1, "dtype": np.float32, "patches_i": patches_j, "patches_j": patches_i}
-    names, maps = ["fmap"], [p2p_from_fmap(fmap_ji, evecs_j, evecs_i, **search)]
+    names, maps = ["fmap"], [_p2p(fmap_ji, feat_i, feat_j, patches_i, patches_j)]
     if "transpose" in hypotheses and fmap_ij is not None:
         names.append("transpose")
-        maps.append(p2p_from_fmap(fmap_ij.T, evecs_j, evecs_i, **search))
+        maps.append(_p2p(fmap_ij.T, feat_i, feat_j, patches_i, patches_j))
     if "rigid" in hypotheses:
         names.append("rigid")
         maps.append(_rigid_map(mesh_i, mesh_j, samples_i))
@@ -248,13 +265,13 @@ def _extremity_candidate(
         return None
     f_i = with_landmarks(feat_i, coefs_i, a)
     f_j = with_landmarks(feat_j, coefs_j, b)
-    search = {"n_jobs": 1, "dtype": np.float32, "patches_i": patches_j, "patches_j": patches_i}
-    p2p = p2p_from_fmap(_solve(f_j, f_i, weights), f_j.basis.evecs, f_i.basis.evecs, **search)
-    return p2p, float(orientation_score(*map_quality(probe_i, probe_j, p2p)[:2]))
+    p2p = _p2p(_solve(f_j, f_i, weights), f_i, f_j, patches_i, patches_j)
+    return p2p, float(_own_cost(probe_i, probe_j, p2p)[0])
 
 
-def _fixed_cost(probe_i: QualityProbe, probe_j: QualityProbe, p2p_ij: np.ndarray) -> np.ndarray:
-    """``(1,)`` own cost of a fixed map, measured as the hypotheses' costs are."""
+def _own_cost(probe_i: QualityProbe, probe_j: QualityProbe, p2p_ij: np.ndarray) -> np.ndarray:
+    """``(1,)`` own cost of one map (a fixed map, or a hypothesis built on its own),
+    measured as :func:`_candidates` measures its hypotheses'."""
     return orientation_score(*map_quality(probe_i, probe_j, p2p_ij)[:2]).reshape(1)
 
 
@@ -423,7 +440,7 @@ def choose_on_network(
             built[e] = (names + ("extremities",), maps + [got[0]], np.append(own, got[1]))
     given = run.gather(list(fixed.values()))
     fixed_costs = run.gather(
-        [run.submit(_fixed_cost, probes[i], probes[j], p) for (i, j), p in fixed.items()]
+        [run.submit(_own_cost, probes[i], probes[j], p) for (i, j), p in fixed.items()]
     )
     for e, p, c in zip(fixed, given, fixed_costs, strict=True):
         built[e] = (("landmarks",), [np.asarray(p, dtype=np.int64)], c)
